@@ -1,0 +1,26 @@
+# Every target sets up its own virtual environment, so `make demo` and `make test` work on a
+# fresh machine. CONSTRAINTS pins torch to the CPU wheel of the project's machines; elsewhere
+# run `make test CONSTRAINTS=` to take any torch that pyproject.toml allows.
+VENV ?= .venv
+CONSTRAINTS ?= constraints.txt
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: venv demo test lint
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/rdsgen --n 20 --out out/demo.h5 --preview out/demo-preview.png --force
+
+test: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/pytest
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .

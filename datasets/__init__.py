@@ -1,0 +1,1 @@
+"""Stereo datasets behind one API (installed as ``dicc.datasets``)."""

@@ -1,0 +1,5 @@
+import sys
+
+from dicc.cli import main
+
+sys.exit(main())

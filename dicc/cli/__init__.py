@@ -1,0 +1,46 @@
+"""The ``dicc`` command: one entry point, one module per subcommand.
+
+Each subcommand module defines ``register(subparsers)`` (adds its parser and sets
+``func``) and a ``run(args) -> int``. User mistakes raise :class:`UsageError`, which becomes a
+one-line message and exit code 2 instead of a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from dicc.errors import UsageError
+
+# Imported lazily so that a broken optional dependency of one subcommand (onnxruntime, say)
+# does not break the others.
+SUBCOMMANDS: dict[str, str] = {
+    "info": "dicc.cli.info",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dicc", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, module in SUBCOMMANDS.items():
+        importlib.import_module(module).register(sub, name)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as err:
+        print(f"dicc {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dicc {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

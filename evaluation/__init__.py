@@ -1,0 +1,1 @@
+"""Metrics, property suites and reports (installed as ``dicc.evaluation``)."""
