@@ -30,7 +30,8 @@ def load_factory(spec: str):
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
-        raise pytest.UsageError(f"--stereo-model {spec!r}: cannot import {module_name}: {err}") from err
+        message = f"--stereo-model {spec!r}: cannot import {module_name}: {err}"
+        raise pytest.UsageError(message) from err
     try:
         return getattr(module, attr)
     except AttributeError:
