@@ -1,0 +1,171 @@
+"""The paper's disparity metrics, per image and pooled over a dataset.
+
+All errors are absolute disparity differences in pixels at the ground truth's resolution.
+
+- ``epe``: mean absolute error; ``rmse``: root of the mean squared error.
+- ``bad_t`` for t in 0.5, 1, 2, 3, 4: percent of pixels whose error is strictly greater than t.
+- ``d1``: KITTI's outlier rate, percent of pixels with error > 3 px and > 5 % of the truth.
+- ``a50``, ``a90``, ``a95``, ``a99``: error quantiles (ETH3D style): the smallest error that at
+  least that fraction of pixels does not exceed.
+
+Ground truth that is 0, NaN, inf or not below ``max_disp`` is never scored. A prediction at a
+lower resolution than the ground truth is upsampled bilinearly with its values scaled by the
+width ratio, as the Middlebury SDK does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import cv2
+import numpy as np
+
+THRESHOLDS: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0, 4.0)
+QUANTILES: dict[str, float] = {"a50": 0.50, "a90": 0.90, "a95": 0.95, "a99": 0.99}
+KEYS: tuple[str, ...] = (
+    "epe",
+    "rmse",
+    *(f"bad_{t:g}" for t in THRESHOLDS),
+    "d1",
+    *QUANTILES,
+)
+
+
+def to_numpy(array) -> np.ndarray:
+    """A numpy view of a numpy array or a torch tensor (any device), squeezed of batch 1."""
+    if hasattr(array, "detach"):
+        array = array.detach()
+        # numpy has no bfloat16: widen low-precision floats before leaving torch.
+        array = (array.float() if array.is_floating_point() else array).cpu().numpy()
+    array = np.asarray(array)
+    while array.ndim > 2 and array.shape[0] == 1:
+        array = array[0]
+    return array
+
+
+def upsample_disparity(disp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Resize an (h, w) disparity map to ``shape`` (H, W), scaling values by W / w."""
+    disp = np.asarray(disp, dtype=np.float32)
+    if disp.shape == tuple(shape):
+        return disp
+    height, width = shape
+    resized = cv2.resize(disp, (width, height), interpolation=cv2.INTER_LINEAR)
+    return resized * np.float32(width / disp.shape[1])
+
+
+def scored_mask(gt: np.ndarray, valid=None, max_disp: float | None = None) -> np.ndarray:
+    """Pixels whose ground truth can be scored: finite, > 0, < max_disp, and inside ``valid``."""
+    gt = np.asarray(gt)
+    mask = np.isfinite(gt) & (gt > 0)
+    if max_disp is not None:
+        mask &= gt < max_disp
+    if valid is not None:
+        mask &= to_numpy(valid).astype(bool)
+    return mask
+
+
+def _prepare(pred, gt, valid, max_disp) -> tuple[np.ndarray, np.ndarray]:
+    pred = to_numpy(pred).astype(np.float64)
+    gt = to_numpy(gt).astype(np.float64)
+    if pred.ndim != 2 or gt.ndim != 2:
+        raise ValueError(f"metrics need (H, W) maps, got prediction {pred.shape}, truth {gt.shape}")
+    if pred.shape != gt.shape:
+        lower = pred.shape[0] <= gt.shape[0] and pred.shape[1] <= gt.shape[1]
+        if not lower:
+            raise ValueError(
+                f"prediction {pred.shape} is larger than the ground truth {gt.shape}: "
+                "crop the padding off before scoring"
+            )
+        pred = upsample_disparity(pred, gt.shape).astype(np.float64)
+    if valid is not None and to_numpy(valid).shape != gt.shape:
+        raise ValueError(f"valid mask {to_numpy(valid).shape} differs from truth {gt.shape}")
+    mask = scored_mask(gt, valid, max_disp)
+    return np.abs(pred[mask] - gt[mask]), gt[mask]
+
+
+def _from_errors(err: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    if err.size == 0:
+        return dict.fromkeys(KEYS, float("nan"))
+    out = {"epe": float(err.mean()), "rmse": float(np.sqrt(np.mean(err**2)))}
+    for t in THRESHOLDS:
+        out[f"bad_{t:g}"] = 100.0 * float(np.mean(err > t))
+    out["d1"] = 100.0 * float(np.mean((err > 3.0) & (err > 0.05 * gt)))
+    for key, q in QUANTILES.items():
+        out[key] = float(np.quantile(err, q, method="inverted_cdf"))
+    return out
+
+
+def compute(pred, gt, valid=None, max_disp: float | None = None) -> dict[str, float]:
+    """Metrics of one (H, W) prediction against (H, W) ground truth, in pixels and percent.
+
+    ``valid`` (H, W) bool restricts the scored pixels further (e.g. the non-occluded mask).
+    Keys: see :data:`KEYS`. All values are NaN when no pixel can be scored.
+    """
+    return _from_errors(*_prepare(pred, gt, valid, max_disp))
+
+
+def compute_regions(
+    pred, gt, masks: Mapping[str, object], max_disp: float | None = None
+) -> dict[str, dict[str, float]]:
+    """:func:`compute` once per named region mask, e.g. ``{"all": valid, "noc": noc}``."""
+    return {name: compute(pred, gt, mask, max_disp) for name, mask in masks.items()}
+
+
+class PooledMetrics:
+    """Dataset-level metrics summed over all pixels of all images (KITTI devkit style).
+
+    Means and outlier rates are exact. Quantiles come from a histogram with bins of
+    ``1 / bins_per_px`` pixels (errors beyond ``max_error`` fall into the last bin), so they
+    are exact to that bin width; this keeps memory constant for datasets of any size.
+    """
+
+    def __init__(self, bins_per_px: int = 128, max_error: float = 1024.0) -> None:
+        self.bins_per_px = bins_per_px
+        self.histogram = np.zeros(int(max_error * bins_per_px) + 1, dtype=np.int64)
+        self.count = 0
+        self.sum_abs = 0.0
+        self.sum_sq = 0.0
+        self.bad = dict.fromkeys(THRESHOLDS, 0)
+        self.d1 = 0
+
+    def update(self, pred, gt, valid=None, max_disp: float | None = None) -> dict[str, float]:
+        """Add one image; returns that image's own metrics (the per-image aggregation)."""
+        err, truth = _prepare(pred, gt, valid, max_disp)
+        self.count += err.size
+        self.sum_abs += float(err.sum())
+        self.sum_sq += float((err**2).sum())
+        for t in THRESHOLDS:
+            self.bad[t] += int((err > t).sum())
+        self.d1 += int(((err > 3.0) & (err > 0.05 * truth)).sum())
+        bins = np.minimum((err * self.bins_per_px).astype(np.int64), self.histogram.size - 1)
+        self.histogram += np.bincount(bins, minlength=self.histogram.size)
+        return _from_errors(err, truth)
+
+    def result(self) -> dict[str, float]:
+        """Pooled metrics over everything added so far (NaN if nothing was scored)."""
+        if self.count == 0:
+            return dict.fromkeys(KEYS, float("nan"))
+        out = {
+            "epe": self.sum_abs / self.count,
+            "rmse": float(np.sqrt(self.sum_sq / self.count)),
+        }
+        for t in THRESHOLDS:
+            out[f"bad_{t:g}"] = 100.0 * self.bad[t] / self.count
+        out["d1"] = 100.0 * self.d1 / self.count
+        cumulative = np.cumsum(self.histogram)
+        for key, q in QUANTILES.items():
+            index = int(np.searchsorted(cumulative, q * self.count - 1e-9))
+            out[key] = (index + 1) / self.bins_per_px
+        return out
+
+
+def mean_per_image(per_image: list[Mapping[str, float]]) -> dict[str, float]:
+    """Average of per-image metrics, skipping images where a metric is NaN."""
+    if not per_image:
+        return dict.fromkeys(KEYS, float("nan"))
+    out = {}
+    for key in KEYS:
+        values = np.array([m[key] for m in per_image], dtype=np.float64)
+        finite = values[np.isfinite(values)]
+        out[key] = float(finite.mean()) if finite.size else float("nan")
+    return out
