@@ -1,0 +1,86 @@
+"""What every dataset shares: length, index checks, the transform hook, and root checks."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from torch.utils.data import Dataset
+
+from dicc.datasets.errors import DatasetError
+from dicc.datasets.sample import Meta, Sample
+
+Transform = Callable[[Sample], Sample]
+
+
+class StereoDataset(Dataset):
+    """A map-style torch dataset of :class:`~dicc.datasets.sample.Sample` dicts.
+
+    Subclasses set ``name``, fill ``self.max_disp`` and implement ``__len__`` and
+    ``load(index)``. ``transform`` (e.g. :class:`~dicc.datasets.transforms.Compose`) is
+    applied to every sample; :meth:`set_epoch` forwards the epoch to it so that random crops
+    change from epoch to epoch but stay reproducible under any number of DataLoader workers.
+    """
+
+    name: str = "dataset"
+    splits: tuple[str, ...] = ("train", "test")
+
+    def __init__(self, split: str, max_disp: float, transform: Transform | None = None):
+        if split not in self.splits:
+            raise DatasetError(
+                f"{self.name}: unknown split {split!r}; choose one of {', '.join(self.splits)}"
+            )
+        if not max_disp > 0:
+            raise DatasetError(f"{self.name}: max_disp must be > 0 pixels, got {max_disp}")
+        self.split = split
+        self.max_disp = float(max_disp)
+        self.transform = transform
+
+    def __len__(self) -> int:
+        raise NotImplementedError
+
+    def load(self, index: int) -> Sample:
+        """The untransformed sample ``index`` (0 <= index < len)."""
+        raise NotImplementedError
+
+    def __getitem__(self, index: int) -> Sample:
+        length = len(self)
+        if not -length <= index < length:
+            raise IndexError(f"{self.name}: index {index} out of range for {length} samples")
+        sample = self.load(int(index) % length)
+        return self.transform(sample) if self.transform is not None else sample
+
+    def set_epoch(self, epoch: int) -> None:
+        """Forward the epoch to the transform (call before each epoch's DataLoader pass)."""
+        if hasattr(self.transform, "set_epoch"):
+            self.transform.set_epoch(epoch)
+
+    def meta(self, index: int, path: str | Path, frame: str) -> Meta:
+        return {
+            "name": self.name,
+            "index": index,
+            "path": str(path),
+            "max_disp": self.max_disp,
+            "frame": frame,
+            "split": self.split,
+        }
+
+    def __repr__(self) -> str:
+        kind = type(self).__name__
+        return f"{kind}(split={self.split!r}, samples={len(self)}, max_disp={self.max_disp:g})"
+
+
+def require_dir(path: str | Path | None, dataset: str, layout: str) -> Path:
+    """The root folder as a Path, or a DatasetError naming it and the layout expected there."""
+    if path is None:
+        raise DatasetError(f"{dataset}: no root given; pass the folder that holds {layout}")
+    path = Path(path).expanduser()
+    if not path.is_dir():
+        raise DatasetError(
+            f"{dataset}: root {path} is not a folder; expected a folder holding {layout}"
+        )
+    return path
+
+
+def no_frames(dataset: str, root: Path, split: str, layout: str) -> DatasetError:
+    return DatasetError(f"{dataset}: no {split} frames found under {root}; expected {layout}")

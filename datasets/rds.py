@@ -1,0 +1,179 @@
+"""Random-dot stereograms written by ``rdsgen`` (HDF5), read lazily.
+
+Each process opens its own read-only handle on first access (DataLoader workers included):
+open handles are closed before a fork and never pickled. Readers share HDF5's lock, so any number of
+processes can read the file at once; where the lock cannot be taken (a writer holds it, or the
+file system does not lock) the file is opened without locking.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import weakref
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from dicc.datasets.base import StereoDataset, Transform
+from dicc.datasets.errors import DatasetError
+from dicc.datasets.sample import Sample, make_sample
+
+FIELDS = (
+    "left",
+    "right",
+    "disp_left",
+    "disp_right",
+    "occ_left",
+    "occ_right",
+    "hole_left",
+    "hole_right",
+)
+LAYOUT = (
+    "an rdsgen HDF5 file with groups train/test holding (N, H, W) datasets "
+    + ", ".join(FIELDS)
+    + " and a JSON 'params' root attribute (make one with `rdsgen --out FILE.h5`)"
+)
+
+
+def _open(path: Path) -> h5py.File:
+    try:
+        try:
+            # HDF5's default locking lets any number of readers share the file, and matches
+            # what other code in this process uses when it opens the same file.
+            return h5py.File(path, "r")
+        except OSError as err:
+            if "lock" not in str(err).lower():
+                raise
+            # A writer holds the lock, or the file system cannot lock (NFS, Lustre).
+            return h5py.File(path, "r", locking=False)
+    except FileNotFoundError:
+        raise DatasetError(f"rds: missing file {path}; expected {LAYOUT}") from None
+    except OSError as err:
+        raise DatasetError(
+            f"rds: {path} is not a readable HDF5 file ({err}); regenerate it with rdsgen"
+        ) from None
+
+
+# A forked child (a DataLoader worker) must not inherit open HDF5 state: the library's caches
+# and file descriptors would then be shared with the parent. Handles are closed just before
+# any fork and reopened on the next access in each process.
+_OPEN: weakref.WeakSet[RDSDataset] = weakref.WeakSet()
+
+
+def _close_before_fork() -> None:
+    for dataset in list(_OPEN):
+        dataset.close()
+
+
+os.register_at_fork(before=_close_before_fork)
+
+
+class RDSDataset(StereoDataset):
+    """RDS frames of one split: ``valid`` excludes holes, ``noc`` also excludes occlusions.
+
+    ``root``: the .h5 file. ``max_disp`` defaults to the file's ``params["max_disp"]``.
+    """
+
+    name = "rds"
+
+    def __init__(
+        self,
+        root: str | os.PathLike | None = "rds.h5",
+        split: str = "train",
+        max_disp: float | None = None,
+        transform: Transform | None = None,
+    ):
+        self.path = Path(root if root is not None else "rds.h5").expanduser()
+        self._file: h5py.File | None = None
+        with _open(self.path) as handle:
+            self.params = self._read_params(handle)
+            if split not in handle:
+                groups = ", ".join(sorted(handle.keys())) or "none"
+                raise DatasetError(
+                    f"rds: {self.path} has no split {split!r} (groups: {groups}); expected {LAYOUT}"
+                )
+            self._length = self._check_group(handle[split], split)
+            self.seed = handle.attrs.get("seed")
+        if max_disp is None:
+            if "max_disp" not in self.params:
+                raise DatasetError(f"rds: {self.path} params have no max_disp; pass max_disp=")
+            max_disp = float(self.params["max_disp"])
+        super().__init__(split, max_disp, transform)
+
+    def _read_params(self, handle: h5py.File) -> dict:
+        raw = handle.attrs.get("params")
+        if raw is None:
+            raise DatasetError(f"rds: {self.path} has no 'params' attribute; expected {LAYOUT}")
+        try:
+            params = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
+        except (ValueError, UnicodeDecodeError):
+            params = None
+        if not isinstance(params, dict):
+            raise DatasetError(
+                f"rds: {self.path} 'params' attribute is not a JSON object; regenerate the file"
+            )
+        return params
+
+    def _check_group(self, group: h5py.Group, split: str) -> int:
+        shapes = {}
+        for field in FIELDS:
+            if field not in group:
+                raise DatasetError(
+                    f"rds: {self.path} split {split!r} lacks dataset {field!r}; expected {LAYOUT}"
+                )
+            shapes[field] = group[field].shape
+        if len({shape for shape in shapes.values()}) != 1 or len(shapes["left"]) != 3:
+            detail = ", ".join(f"{k} {v}" for k, v in shapes.items())
+            raise DatasetError(
+                f"rds: {self.path} split {split!r} has mismatched shapes ({detail}); "
+                "expected (N, H, W) each"
+            )
+        return shapes["left"][0]
+
+    def __len__(self) -> int:
+        return self._length
+
+    def _handle(self) -> h5py.File:
+        if self._file is None:
+            self._file = _open(self.path)
+            _OPEN.add(self)
+        return self._file
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_file"] = None
+        return state
+
+    def close(self) -> None:
+        """Close the handle (the next access reopens it)."""
+        if self._file is not None:
+            self._file.close()
+        self._file = None
+        _OPEN.discard(self)
+
+    def read_frame(self, index: int) -> dict[str, np.ndarray]:
+        """The raw arrays of frame ``index``: every field of the schema, each (H, W)."""
+        try:
+            group = self._handle()[self.split]
+            return {field: group[field][index] for field in FIELDS}
+        except (OSError, KeyError, ValueError) as err:
+            raise DatasetError(
+                f"rds: cannot read frame {index} of {self.path} ({err}); "
+                "the file is corrupt or truncated"
+            ) from None
+
+    def load(self, index: int) -> Sample:
+        frame = self.read_frame(index)
+        left = np.repeat((frame["left"].astype(np.float32) / 255.0)[..., None], 3, axis=2)
+        right = np.repeat((frame["right"].astype(np.float32) / 255.0)[..., None], 3, axis=2)
+        meta = self.meta(index, f"{self.path}::{self.split}/{index}", f"{self.split}/{index}")
+        return make_sample(
+            left,
+            right,
+            frame["disp_left"].astype(np.float32),
+            meta,
+            known=~frame["hole_left"].astype(bool),
+            non_occluded=~frame["occ_left"].astype(bool),
+        )
