@@ -1,0 +1,147 @@
+"""The ``rdsgen`` command: random-dot stereograms into HDF5.
+
+    rdsgen --n 2000                              # rds.h5: 1800 train + 200 test frames
+    rdsgen --n 2000 --shard 2/4 --out p2.h5      # part 2 of 4 (another machine)
+    rdsgen --merge p1.h5 p2.h5 p3.h5 p4.h5 --out rds.h5 [--copy]
+
+Every generation option is a field of RDSParams (same name, dashes for underscores). User
+mistakes print one line and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from dicc.errors import UsageError
+from rdsgen.config import RDSParams
+from rdsgen.generate import Summary, write_dataset
+from rdsgen.io import merge_shards
+from rdsgen.preview import write_preview
+
+_TYPES = {"int": int, "float": float, "str": str}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse would print the usage block and exit
+        raise UsageError(f"{message}; see rdsgen --help")
+
+
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that the temporary file is cleaned up."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="rdsgen", description=__doc__.splitlines()[0],
+                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    gen = parser.add_argument_group("generation (stored in the file's params)")
+    for f in dataclasses.fields(RDSParams):
+        gen.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_TYPES[f.type],
+                         default=f.default, help=f.metadata["help"],
+                         choices=f.metadata.get("choices"))
+    run = parser.add_argument_group("output")
+    run.add_argument("--out", type=Path, help="output file (default rds.h5, or rds-KofN.h5 "
+                     "for --shard K/N)")
+    run.add_argument("--workers", type=int, default=_cpus(), help="worker processes")
+    run.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    run.add_argument("--preview", type=Path, metavar="FILE.png",
+                     help="also write a PNG grid of the first frames")
+    run.add_argument("--shard", metavar="K/N", help="write only part K of N (1 <= K <= N)")
+    run.add_argument("--merge", nargs="+", type=Path, metavar="SHARD",
+                     help="instead of generating, merge these shards into --out")
+    run.add_argument("--copy", action="store_true",
+                     help="with --merge: copy the data into a self-contained file instead "
+                     "of linking the shards (HDF5 virtual datasets)")
+    return parser
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def parse_shard(spec: str) -> tuple[int, int]:
+    """"K/N" -> (K, N) with 1 <= K <= N."""
+    try:
+        k, n = (int(v) for v in spec.split("/"))
+    except ValueError:
+        k = n = 0
+    if not 1 <= k <= n:
+        raise UsageError(f"--shard {spec} is not K/N with 1 <= K <= N; e.g. --shard 1/4")
+    return k, n
+
+
+def _check_preview_path(path: Path | None) -> None:
+    """Fail before a long run, not after it, when the preview cannot be written."""
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"cannot write --preview {path} ({err.strerror}); choose another "
+                         "path") from err
+    if path.is_dir() or not os.access(path.parent, os.W_OK):
+        raise UsageError(f"cannot write --preview {path}; choose a writable file path")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_preview_path(args.preview)
+    if args.merge:
+        if args.shard:
+            raise UsageError("--merge and --shard exclude each other; merge first, or "
+                             "generate a shard")
+        out = args.out or Path("rds.h5")
+        size = merge_shards(out, args.merge, copy=args.copy, force=args.force)
+        print(f"merged {len(args.merge)} shards into {out}: {size} bytes")
+    else:
+        params = RDSParams(**{f.name: getattr(args, f.name)
+                              for f in dataclasses.fields(RDSParams)})
+        if args.workers < 1:
+            raise UsageError(f"--workers {args.workers} must be at least 1")
+        shard = parse_shard(args.shard) if args.shard else None
+        out = args.out or Path(f"rds-{shard[0]}of{shard[1]}.h5" if shard else "rds.h5")
+        summary: Summary = write_dataset(params, out, workers=min(args.workers, params.n),
+                                         shard=shard, force=args.force,
+                                         progress=sys.stderr.isatty())
+        print(summary.line())
+    if args.preview:
+        write_preview(out, args.preview)
+        print(f"preview: {args.preview}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = None
+    if in_main_thread:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        return run(build_parser().parse_args(argv))
+    except UsageError as err:
+        print(f"rdsgen: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rdsgen: interrupted; unfinished output was removed", file=sys.stderr)
+        return 130
+    except _Terminated:
+        print("rdsgen: terminated; unfinished output was removed", file=sys.stderr)
+        return 143
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise _Terminated
+
+
+if __name__ == "__main__":
+    sys.exit(main())

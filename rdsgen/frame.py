@@ -1,0 +1,81 @@
+"""One frame from (params, frame seed): scene -> textures -> both views -> uint8 images."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rdsgen.config import RDSParams
+from rdsgen.render import ViewPixels, render_views
+from rdsgen.scene import Scene, make_scene
+from rdsgen.texture import INTENSITY_MAX, INTENSITY_MIN, make_textures
+
+# Disparities are rounded to 1/256 px: far below any sub-pixel accuracy that matters, and it
+# halves the compressed size of the disparity maps (zero low mantissa bits).
+DISP_QUANTUM = 1.0 / 256
+FRAME_KEYS = ("left", "right", "disp_left", "disp_right",
+              "occ_left", "occ_right", "hole_left", "hole_right")
+
+
+def frame_seed(seed: int, index: int) -> int:
+    """Seed of frame `index` of a data set with seed `seed`, in [0, 2**63)."""
+    state = np.random.SeedSequence(entropy=seed, spawn_key=(index,)).generate_state(1, np.uint64)
+    return int(state[0] >> np.uint64(1))
+
+
+def generate_frame(params: RDSParams, frame_seed: int) -> dict[str, np.ndarray]:
+    """Render one random frame.
+
+    Returns FRAME_KEYS -> (H, W) arrays: left, right uint8 (holes exactly 0, textured pixels
+    in 1..255); disp_left, disp_right float32 pixels in [min_disp, max_disp], multiples of
+    DISP_QUANTUM, finite everywhere (at a hole: the surface that the pixel looks at);
+    occ_*, hole_* bool. Left pixel (y, x) with disparity d matches right pixel (y, x - d).
+    """
+    scene, texture_left, texture_right, rng = build_scene(params, frame_seed)
+    return render_frame(scene, texture_left, texture_right, params, rng)
+
+
+def build_scene(params: RDSParams, frame_seed: int
+                ) -> tuple[Scene, np.ndarray, np.ndarray, np.random.Generator]:
+    """The random scene and the left/right textures ((n_layers, H, Wc) uint8) of a frame,
+    and the generator in the state that render_frame continues from (for inspection)."""
+    rng = np.random.default_rng(frame_seed)
+    scene = make_scene(rng, params)
+    texture_left, texture_right = make_textures(rng, params, len(scene.layers), scene.height,
+                                                scene.cyc_width)
+    return scene, texture_left, texture_right, rng
+
+
+def render_frame(scene: Scene, texture_left: np.ndarray, texture_right: np.ndarray,
+                 params: RDSParams, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Render a given scene and textures ((n_layers, H, Wc) uint8 each) into a frame dict;
+    rng supplies the sensor noise."""
+    pix_l, pix_r = render_views(scene, texture_left, texture_right)
+    return {
+        "left": _photometric(pix_l, 1.0, params.noise, rng),
+        "right": _photometric(pix_r, params.contrast, params.noise, rng),
+        "disp_left": _quantise(pix_l.disp),
+        "disp_right": _quantise(pix_r.disp),
+        "occ_left": pix_l.occ,
+        "occ_right": pix_r.occ,
+        "hole_left": pix_l.hole,
+        "hole_right": pix_r.hole,
+    }
+
+
+def _photometric(view: ViewPixels, contrast: float, noise: float,
+                 rng: np.random.Generator) -> np.ndarray:
+    """Contrast about mid-grey and Gaussian noise, then uint8 with holes at 0 and textured
+    pixels kept in 1..255."""
+    value = view.mean
+    if contrast != 1.0:
+        mid = (INTENSITY_MIN + INTENSITY_MAX) / 2
+        value = mid + contrast * (value - mid)
+    if noise > 0:
+        value = value + rng.normal(0.0, noise, value.shape).astype(np.float32)
+    out = np.clip(np.rint(value), 1, 255).astype(np.uint8)
+    out[view.hole] = 0
+    return out
+
+
+def _quantise(disp: np.ndarray) -> np.ndarray:
+    return (np.rint(disp / DISP_QUANTUM) * DISP_QUANTUM).astype(np.float32)

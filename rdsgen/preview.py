@@ -1,0 +1,80 @@
+"""A PNG grid of a few frames so that a person can see what was generated.
+
+One row per frame: left, right, disp_left, disp_right (same colour scale, min_disp..max_disp),
+and the masks of each view (grey: visible in both views, red: occluded, black: hole).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import h5py
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from rdsgen.io import read_params
+
+COLUMNS = ("left", "right", "disp_left", "disp_right", "masks left", "masks right")
+
+
+def mask_image(occ: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float RGB: grey visible, red occluded, black hole."""
+    rgb = np.full(occ.shape + (3,), 0.8)
+    rgb[occ] = (0.85, 0.1, 0.1)
+    rgb[hole] = 0.0
+    return rgb
+
+
+def draw_frames(frames: Sequence[dict[str, np.ndarray]], png_path: str | Path,
+                disp_range: tuple[float, float], title: str = "") -> None:
+    """Write the grid of `frames` (generate_frame dicts) to png_path (atomically)."""
+    h, w = frames[0]["left"].shape
+    cell = 2.4
+    fig = Figure(figsize=(cell * len(COLUMNS), cell * h / w * len(frames) + 0.6), dpi=110)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(frames), len(COLUMNS), squeeze=False)
+    for row, frame in zip(axes, frames, strict=True):
+        row[0].imshow(frame["left"], cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+        row[1].imshow(frame["right"], cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+        for ax, key in ((row[2], "disp_left"), (row[3], "disp_right")):
+            ax.imshow(frame[key], cmap="turbo", vmin=disp_range[0], vmax=disp_range[1],
+                      interpolation="nearest")
+        row[4].imshow(mask_image(frame["occ_left"], frame["hole_left"]), interpolation="nearest")
+        row[5].imshow(mask_image(frame["occ_right"], frame["hole_right"]),
+                      interpolation="nearest")
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    for ax, name in zip(axes[0], COLUMNS, strict=True):
+        ax.set_title(name, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    png_path = Path(png_path)
+    fd, tmp = tempfile.mkstemp(dir=png_path.parent, prefix=f".{png_path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as out:
+            fig.savefig(out, format="png")
+        os.replace(tmp, png_path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_preview(h5_path: str | Path, png_path: str | Path, count: int = 4) -> None:
+    """Preview the first `count` frames of an rdsgen file (train group first, then test)."""
+    params = read_params(h5_path)
+    frames = []
+    with h5py.File(h5_path, "r") as f:
+        for split in ("train", "test"):
+            group = f[split]
+            for i in range(min(count - len(frames), group["left"].shape[0])):
+                frames.append({key: group[key][i] for key in group if key != "frame_seed"})
+    texture = f"dots of {params.dot_size} px" if params.texture == "dots" else "photo"
+    title = (f"{Path(h5_path).name}: {texture}, "
+             f"disparity {params.min_disp:g}..{params.max_disp:g} px")
+    draw_frames(frames, png_path, (params.min_disp, params.max_disp), title)
