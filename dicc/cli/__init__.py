@@ -17,6 +17,9 @@ from dicc.errors import UsageError
 # does not break the others.
 SUBCOMMANDS: dict[str, str] = {
     "info": "dicc.cli.info",
+    "train": "dicc.cli.train",
+    "eval": "dicc.cli.eval",
+    "predict": "dicc.cli.predict",
 }
 
 

@@ -1,0 +1,62 @@
+"""``dicc eval``: score a model on a dataset; print a table, write a JSON results file.
+
+    dicc eval --model sgbm --data motorcycle
+    dicc eval --model ssd --data rds.h5 --split test --limit 50 --out results.json
+    dicc eval --model runs/dicc-rds --data kitti2015:/data/kitti --split val
+    dicc eval --model dicc-rds --data kitti2015:/data/kitti --split test --kitti-submission sub/
+
+--model is sgbm, a shipped pretrained name, a registry name (ssd; learnable models only with
+--allow-untrained), or a checkpoint / run folder. --data is NAME[:ROOT] (rds, sceneflow,
+kitti2012, kitti2015, middlebury2014, eth3d, motorcycle, pairs) or an rdsgen .h5 file.
+The JSON holds per-image metrics, per-image-mean and pooled aggregates per region (all, noc,
+fg/bg where the data has a foreground mask), runtime per frame, peak memory, the model's
+config, the dataset spec and the package version.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction, name: str) -> None:
+    parser = subparsers.add_parser(
+        name, help="score a model on a dataset (metrics, runtime, memory)",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add = parser.add_argument
+    add("--model", required=True, metavar="NAME_OR_CKPT",
+        help="sgbm, ssd, a pretrained name, or a checkpoint / run folder")
+    add("--data", required=True, metavar="DATASET[:ROOT]", help="dataset spec, e.g. motorcycle")
+    add("--split", default="test", help="dataset split (default test)")
+    add("--max-disp", type=int, metavar="D",
+        help="maximum disparity in pixels, for scoring and the model (default: the data's)")
+    add("--out", metavar="FILE.json", help="write the results here (atomically)")
+    add("--limit", type=int, default=0, metavar="N", help="evaluate the first N frames (0: all)")
+    add("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")
+    add("--warmup", type=int, default=1, metavar="N",
+        help="untimed model calls on the first frame before timing (default 1)")
+    add("--kitti-submission", metavar="DIR",
+        help="also write DIR/disp_0/<frame>.png in the KITTI benchmark's format")
+    add("--figures", metavar="DIR",
+        help="also write disparity, error and entropy pictures per frame into DIR")
+    add("--allow-untrained", action="store_true",
+        help="accept a learnable model with fresh weights (for smoke tests)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dicc.evaluation.runner import EvalConfig, format_table, run_eval
+
+    config = EvalConfig(
+        model=args.model, data=args.data, split=args.split, max_disp=args.max_disp,
+        out=args.out, limit=args.limit, device=args.device, warmup=args.warmup,
+        kitti_submission=args.kitti_submission, figures=args.figures,
+        allow_untrained=args.allow_untrained,
+    )
+    result = run_eval(config, progress=True)
+    print(f"{result.model['spec']} on {result.dataset['spec']} ({result.dataset['split']}, "
+          f"{result.dataset['evaluated']} of {result.dataset['frames']} frames)")
+    print(format_table(result))
+    if config.out:
+        print(f"results: {config.out}")
+    return 0

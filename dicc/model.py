@@ -1,0 +1,70 @@
+"""DICC (paper section 3): Feature Net, 2D Matching Net applied to every shift, Projection
+layer, and the Refine Net variants of the paper's ablation ("Contributions of each component").
+
+Registry names and what their Refine Net sees (``refine`` option):
+
+- ``dicc``: refine with the entropy map (the paper's full model);
+- ``dicc-norefine``: no refine net, ``disp`` is the upsampled soft-argmin;
+- ``dicc-refine``: refine net on the disparity and left image only;
+- ``dicc-warp``: refine net with the right image warped by the coarse disparity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torch import Tensor
+
+from dicc.errors import UsageError
+from dicc.features import FeatureNet
+from dicc.inputs import normalize
+from dicc.matching import MatchingNet
+from dicc.refine import REFINE_INPUTS, RefineNet, warp_right
+from dicc.stereo import PerShiftConfig, PerShiftModel
+
+REFINE_CHOICES = ("none", *REFINE_INPUTS)
+
+
+@dataclass(frozen=True)
+class DICCConfig(PerShiftConfig):
+    """``refine``: none | plain | entropy | warp (see module docstring)."""
+
+    name: str = "dicc"
+    refine: str = "entropy"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.refine not in REFINE_CHOICES:
+            raise UsageError(
+                f"refine must be one of {', '.join(REFINE_CHOICES)}, got {self.refine!r}"
+            )
+
+
+class DICC(PerShiftModel):
+    """The DICC network; see :class:`dicc.stereo.CostVolumeModel` for inputs and outputs."""
+
+    config: DICCConfig
+
+    def __init__(self, config: DICCConfig) -> None:
+        super().__init__(config)
+        self.feature = FeatureNet()
+        self.matching = MatchingNet()
+        self.refine = None if config.refine == "none" else RefineNet(config.refine)
+
+    def features(self, image: Tensor) -> Tensor:
+        return self.feature(image)
+
+    def pair_cost(self, left: Tensor, right_shifted: Tensor) -> Tensor:
+        return self.matching(left, right_shifted)
+
+    def refine_disparity(
+        self, disp_coarse: Tensor, left: Tensor, right: Tensor, entropy: Tensor
+    ) -> Tensor:
+        if self.refine is None:
+            return disp_coarse
+        extra = None
+        if self.config.refine == "entropy":
+            extra = entropy
+        elif self.config.refine == "warp":
+            extra = warp_right(normalize(right), disp_coarse)
+        return self.refine(disp_coarse, normalize(left), extra)

@@ -1,0 +1,166 @@
+"""Turn the ``--model NAME_OR_CKPT`` of ``dicc eval`` / ``dicc predict`` into a ready model.
+
+Resolution order (a name wins over a file of that name: write ``./NAME`` for the file):
+
+1. ``sgbm``: OpenCV's semi-global matching (:mod:`dicc.evaluation.classical`);
+2. a pretrained name (:data:`PRETRAINED`, or any checkpoint shipped in ``dicc/weights``):
+   ``dicc.load_pretrained``;
+3. a registry name (``dicc.build_model``) with fresh weights. Only models without learnable
+   parameters (``ssd``) mean anything untrained, so the others are refused unless
+   ``allow_untrained`` is set;
+4. anything else is a checkpoint path or a run folder (``dicc.load_checkpoint``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dicc.errors import UsageError
+
+# The checkpoints the training issue ships (dicc/weights/NAME.safetensors), and how to make
+# each one until it is shipped.
+PRETRAINED: dict[str, str] = {
+    "dicc-rds": "dicc train --model dicc --data rds.h5 --out runs/dicc-rds",
+    "baseline3d-rds": "dicc train --model baseline3d --data rds.h5 --out runs/baseline3d-rds",
+    "regression-rds": "dicc train --model regression --data rds.h5 --out runs/regression-rds",
+    "dicc-photo": "dicc train --model dicc --data photo.h5 --out runs/dicc-photo",
+    "regression-photo": "dicc train --model regression --data photo.h5 --out runs/regression-photo",
+}
+CLASSICAL = ("sgbm",)
+CHECKPOINT_SUFFIXES = (".safetensors", ".json")
+COST_VOLUME_STRIDE = 3  # the cost-volume models need max_disp in multiples of this
+
+
+@dataclass
+class LoadedModel:
+    """A model ready to infer: ``model(left, right)`` on ``device``, (B, 3, H, W) in [0, 1]
+    -> dict with ``disp`` (B, H, W) pixels (and ``entropy`` (B, H, W) nats when
+    ``has_entropy``)."""
+
+    model: Any
+    spec: str  # what the user passed
+    name: str  # registry / classical name
+    source: str  # checkpoint | pretrained | registry | classical
+    max_disp: int
+    device: torch.device
+    config: dict[str, Any]
+    has_entropy: bool
+    checkpoint: dict[str, Any] | None = None  # the checkpoint's sidecar, where there is one
+
+
+def round_max_disp(max_disp: float) -> int:
+    """A dataset's max disparity (pixels) rounded up to what the cost volumes accept."""
+    return int(math.ceil(max_disp / COST_VOLUME_STRIDE) * COST_VOLUME_STRIDE)
+
+
+def resolve_model(
+    spec: str,
+    max_disp: int | None = None,
+    device: torch.device | str = "cpu",
+    allow_untrained: bool = False,
+    default_max_disp: int = 192,
+) -> LoadedModel:
+    """Build or load the model that ``spec`` names, in eval mode on ``device``.
+
+    ``max_disp`` (pixels) overrides a checkpoint's own range (the weights do not depend on
+    it for per-shift models; where they do, the mismatch is a UsageError); for a model built
+    from scratch, ``None`` means ``default_max_disp``.
+    """
+    import dicc.registry
+    from dicc.checkpoint import available_pretrained, pretrained_path
+
+    device = torch.device(device)
+    if spec in CLASSICAL:
+        return _sgbm(spec, max_disp or default_max_disp)
+    if spec in available_pretrained():
+        return _from_checkpoint(spec, pretrained_path(spec), "pretrained", max_disp, device)
+    if spec in PRETRAINED:
+        raise UsageError(
+            f"pretrained model {spec!r} is not shipped yet: train one with "
+            f"`{PRETRAINED[spec]}` and pass --model runs/{spec}, or use --model sgbm or ssd"
+        )
+    if spec in dicc.registry.list_models():
+        return _from_registry(spec, max_disp or default_max_disp, device, allow_untrained)
+    path = Path(spec).expanduser()
+    if not (path.exists() or path.suffix in CHECKPOINT_SUFFIXES or len(path.parts) > 1):
+        known = ", ".join([*dicc.registry.list_models(), *CLASSICAL, *PRETRAINED])
+        raise UsageError(f"unknown model {spec!r}: pass a checkpoint path or one of {known}")
+    return _from_checkpoint(spec, spec, "checkpoint", max_disp, device)
+
+
+def _sgbm(spec: str, max_disp: int) -> LoadedModel:
+    from dicc.evaluation.classical import SGBM, SGBMConfig
+
+    model = SGBM(SGBMConfig(max_disp=max_disp))
+    # OpenCV runs on the CPU whatever the device; inputs are moved there by SGBM itself.
+    return LoadedModel(model, spec, "sgbm", "classical", max_disp, torch.device("cpu"),
+                       model.config_dict(), has_entropy=False)
+
+
+def _from_registry(
+    spec: str, max_disp: int, device: torch.device, allow_untrained: bool
+) -> LoadedModel:
+    import dicc
+    from dicc.layers import count_parameters
+
+    model = dicc.build_model(spec, max_disp=max_disp)
+    if count_parameters(model) and not allow_untrained:
+        raise UsageError(
+            f"model {spec!r} has learnable weights and none were given: train it with "
+            f"`dicc train --model {spec} ...` and pass the checkpoint, or add --allow-untrained"
+        )
+    return _ready(model, spec, "registry", device, None)
+
+
+def _from_checkpoint(
+    spec: str, path, source: str, max_disp: int | None, device: torch.device
+) -> LoadedModel:
+    import dicc
+
+    model = dicc.load_checkpoint(path)
+    info = model.checkpoint_info
+    if max_disp is not None and max_disp != model.config.max_disp:
+        model = _with_max_disp(model, max_disp, spec)
+        model.checkpoint_info = info
+    return _ready(model, spec, source, device, info)
+
+
+def _with_max_disp(model, max_disp: int, spec: str):
+    """The same weights in a model built for another disparity range."""
+    import dicc
+    from dicc.checkpoint import state_mismatch
+    from dicc.registry import spec_of
+
+    name, options = spec_of(model)
+    rebuilt = dicc.build_model(name, **{**options, "max_disp": max_disp})
+    state = model.state_dict()
+    problems = state_mismatch(rebuilt, state)
+    if problems:
+        raise UsageError(
+            f"checkpoint {spec} ({name}, max_disp {model.config.max_disp}) cannot run at "
+            f"--max-disp {max_disp}: {problems}; drop --max-disp"
+        )
+    rebuilt.load_state_dict(state)
+    return rebuilt
+
+
+def _ready(model, spec: str, source: str, device: torch.device, info) -> LoadedModel:
+    from dicc.stereo import CostVolumeModel
+
+    model = model.to(device).eval()
+    return LoadedModel(
+        model=model,
+        spec=spec,
+        name=model.config.name,
+        source=source,
+        max_disp=model.config.max_disp,
+        device=device,
+        config=model.config_dict(),
+        has_entropy=isinstance(model, CostVolumeModel),
+        checkpoint=info,
+    )

@@ -1,0 +1,123 @@
+"""Quick checks that a user's image pair suits a stereo network, before and after predicting.
+
+The pre-check matches ORB features between the views. In a rectified pair, true matches lie
+on the same row (vertical offset ~0) and shift to the left in the right view by the
+disparity (x_left - x_right > 0), so the matches tell a vertical misalignment, a rotation
+(offsets that vary over the image), swapped views, and disparities beyond the network's
+range. The post-check looks for a prediction piled up against ``max_disp``. Both only warn:
+a pair can be fine and still fool the features.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dicc.evaluation.metrics import to_numpy
+
+MAX_FEATURES = 2000
+MAX_HAMMING = 50  # ORB descriptors further apart than this (of 256 bits) are not matches
+MIN_MATCHES = 30  # fewer consistent matches than this: too little texture to judge
+ROW_TOLERANCE_PX = 1.0  # rectification error a network trained on rectified data absorbs
+CONSISTENT_SHARE = 0.5  # rectified: at least half the matches lie within 1.5 px of one row
+SATURATION_SHARE = 0.02  # more than this share of pixels at >= 95 % of max_disp: clipped
+
+
+@dataclass(frozen=True)
+class MatchStats:
+    """What ORB matches say about a pair; shifts in pixels, None where there are too few.
+
+    ``vertical_offset``: median of y_left - y_right. ``vertical_spread``: median absolute
+    deviation of it. ``consistent``: share of matches within 1.5 px of the median row offset.
+    ``disparity_median`` / ``disparity_p95``: x_left - x_right over the consistent matches.
+    """
+
+    matches: int
+    vertical_offset: float | None = None
+    vertical_spread: float | None = None
+    consistent: float | None = None
+    disparity_median: float | None = None
+    disparity_p95: float | None = None
+
+
+def grey_u8(image) -> np.ndarray:
+    """(3, H, W) or (H, W) float in [0, 1] (numpy or torch) -> (H, W) uint8 grey."""
+    array = to_numpy(image).astype(np.float32)
+    if array.ndim == 3:
+        array = cv2.cvtColor(np.ascontiguousarray(array.transpose(1, 2, 0)), cv2.COLOR_RGB2GRAY)
+    return np.round(np.clip(array, 0, 1) * 255).astype(np.uint8)
+
+
+def match_stats(left, right) -> MatchStats:
+    """ORB matches (cross-checked) between the views; see :class:`MatchStats`."""
+    orb = cv2.ORB_create(nfeatures=MAX_FEATURES)
+    points_l, desc_l = orb.detectAndCompute(grey_u8(left), None)
+    points_r, desc_r = orb.detectAndCompute(grey_u8(right), None)
+    if desc_l is None or desc_r is None:
+        return MatchStats(matches=0)
+    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(desc_l, desc_r)
+    matches = [m for m in matches if m.distance < MAX_HAMMING]
+    if len(matches) < MIN_MATCHES:
+        return MatchStats(matches=len(matches))
+    xy_l = np.array([points_l[m.queryIdx].pt for m in matches])
+    xy_r = np.array([points_r[m.trainIdx].pt for m in matches])
+    dx, dy = (xy_l - xy_r).T
+    offset = float(np.median(dy))
+    consistent = np.abs(dy - offset) <= 1.5
+    return MatchStats(
+        matches=len(matches),
+        vertical_offset=offset,
+        vertical_spread=float(np.median(np.abs(dy - offset))),
+        consistent=float(consistent.mean()),
+        disparity_median=float(np.median(dx[consistent])) if consistent.any() else None,
+        disparity_p95=float(np.percentile(dx[consistent], 95)) if consistent.any() else None,
+    )
+
+
+def pair_warnings(stats: MatchStats, max_disp: float) -> list[str]:
+    """One-line warnings (problem and fix) that the match statistics call for."""
+    if stats.vertical_offset is None:
+        return [f"only {stats.matches} feature matches between the views: cannot check "
+                "rectification or the disparity range (low texture?)"]
+    warnings = []
+    # Offsets that vary over the image (rotation, wrong rectification) first: a shift of the
+    # whole view is the special case where they agree.
+    if stats.vertical_spread > ROW_TOLERANCE_PX or stats.consistent < CONSISTENT_SHARE:
+        warnings.append(
+            f"feature matches disagree on the row offset (median deviation "
+            f"{stats.vertical_spread:.1f} px, {100 * stats.consistent:.0f}% on one row): the "
+            "pair does not look rectified (rotated views?); rectify it first"
+        )
+    elif abs(stats.vertical_offset) > ROW_TOLERANCE_PX:
+        # y grows downwards: a negative y_left - y_right puts the right view's points lower.
+        where = "lower" if stats.vertical_offset < 0 else "higher"
+        warnings.append(
+            f"matching points lie {abs(stats.vertical_offset):.1f} px {where} in the right view "
+            f"than in the left (median of {stats.matches} feature matches): the pair does not "
+            "look rectified; rectify it or shift one view so that matching points share a row"
+        )
+    if stats.disparity_median is not None and stats.disparity_median < -ROW_TOLERANCE_PX:
+        warnings.append(
+            f"matches move right from the left view to the right view (median shift "
+            f"{stats.disparity_median:+.1f} px): left and right look swapped; swap them"
+        )
+    elif stats.disparity_p95 is not None and stats.disparity_p95 > max_disp:
+        warnings.append(
+            f"feature matches shift up to {stats.disparity_p95:.0f} px horizontally (95th "
+            f"percentile), beyond the maximum disparity {max_disp:g} px: raise --max-disp "
+            "or downscale the pair"
+        )
+    return warnings
+
+
+def saturation_warning(disp, max_disp: float) -> str | None:
+    """A warning when the (H, W) prediction piles up near ``max_disp`` (pixels)."""
+    share = float(np.mean(to_numpy(disp) >= 0.95 * max_disp))
+    if share <= SATURATION_SHARE:
+        return None
+    return (
+        f"{100 * share:.1f}% of the prediction lies at >= 95% of the maximum disparity "
+        f"{max_disp:g} px: the range looks too small; raise --max-disp"
+    )

@@ -1,0 +1,401 @@
+"""Evaluate one model over one dataset: per-image and pooled metrics per region, runtime per
+frame and peak memory, behind ``dicc eval``.
+
+Regions: ``all`` (every valid pixel), ``noc`` (non-occluded), and where the sample has a
+foreground mask (KITTI 2015) ``fg`` and ``bg`` (valid and not foreground). Aggregates:
+``per_image_mean`` (the mean of each image's metric) and ``pooled`` (every scored pixel of
+the dataset at once, as the KITTI devkit does).
+
+Runtime is the model call alone (inputs already on the device), after ``warmup`` untimed
+calls on the first frame, with ``torch.cuda.synchronize`` around it on a GPU. Peak memory is
+``torch.cuda.max_memory_allocated`` on a GPU, and the resident-set high-water mark of the
+process on the CPU (reset at the start of the evaluation where Linux allows it).
+"""
+
+from __future__ import annotations
+
+import datetime
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dicc.datasets import DatasetError, get_dataset, parse_dataset_spec, write_kitti_png
+from dicc.datasets.base import StereoDataset
+from dicc.datasets.io import atomic_write_bytes
+from dicc.datasets.sample import Sample
+from dicc.errors import UsageError
+from dicc.evaluation import visualize
+from dicc.evaluation.metrics import KEYS, PooledMetrics, mean_per_image, to_numpy
+from dicc.evaluation.models import LoadedModel, resolve_model, round_max_disp
+
+FORMAT = "dicc-eval/1"
+REGIONS = ("all", "noc", "fg", "bg")
+
+# Called once per frame with the sample, the (H, W) prediction in pixels and the model's
+# outputs; used to write submissions and pictures.
+Sink = Callable[[Sample, np.ndarray, dict[str, torch.Tensor]], None]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One ``dicc eval`` run. ``max_disp`` None: the dataset's own range (the checkpoint's
+    own for the model); ``limit`` 0: every frame; ``device``: cpu, cuda, cuda:N or auto."""
+
+    model: str
+    data: str
+    split: str = "test"
+    max_disp: int | None = None
+    out: str | None = None
+    limit: int = 0
+    device: str = "auto"
+    warmup: int = 1
+    kitti_submission: str | None = None
+    figures: str | None = None
+    allow_untrained: bool = False
+
+    def validate(self) -> EvalConfig:
+        if self.limit < 0:
+            raise UsageError(f"--limit must be >= 0 (0: every frame), got {self.limit}")
+        if self.warmup < 0:
+            raise UsageError(f"--warmup must be >= 0, got {self.warmup}")
+        if self.max_disp is not None and self.max_disp <= 0:
+            raise UsageError(f"--max-disp must be a positive number of pixels, got {self.max_disp}")
+        return self
+
+
+@dataclass
+class EvalResult:
+    """Everything ``dicc eval`` reports; :meth:`to_json` is the results file."""
+
+    per_image: list[dict[str, Any]]
+    per_image_mean: dict[str, dict[str, float]]
+    pooled: dict[str, dict[str, float]]
+    runtime: dict[str, Any]
+    memory: dict[str, Any]
+    model: dict[str, Any] = field(default_factory=dict)
+    dataset: dict[str, Any] = field(default_factory=dict)
+    environment: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def scored(self) -> bool:
+        """True when any frame had ground truth to score."""
+        return any(n for row in self.per_image for n in row["pixels"].values())
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            **self.environment,
+            "model": self.model,
+            "dataset": self.dataset,
+            "aggregate": {"per_image_mean": self.per_image_mean, "pooled": self.pooled},
+            "runtime": self.runtime,
+            "memory": self.memory,
+            "per_image": self.per_image,
+        }
+
+
+# ---------------------------------------------------------------------------- pieces
+
+
+def open_dataset(spec: str, split: str, max_disp: float | None = None) -> StereoDataset:
+    """The dataset that ``spec`` (``NAME[:ROOT]`` or an rdsgen .h5 path) names."""
+    name, root = parse_dataset_spec(spec)
+    return get_dataset(name, root=root, split=split, max_disp=max_disp)
+
+
+def region_masks(sample: Sample) -> dict[str, torch.Tensor]:
+    """The (H, W) bool masks of the regions this sample can be scored on."""
+    masks = {"all": sample["valid"], "noc": sample["noc"]}
+    if "fg" in sample:
+        masks["fg"] = sample["fg"]
+        masks["bg"] = sample["valid"] & ~sample["fg"]
+    return masks
+
+
+class PeakMemory:
+    """Peak memory of an evaluation: GPU allocations on CUDA, resident set on the CPU."""
+
+    def __init__(self, device: torch.device) -> None:
+        self.device = device
+        self.rss_scope = "evaluation" if _reset_rss_peak() else "process"
+        self.rss_start = _rss("VmRSS")
+        if device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(device)
+
+    def result(self) -> dict[str, Any]:
+        """Bytes; ``rss_scope`` says whether the RSS peak covers this evaluation only or the
+        whole process (where the kernel's high-water mark cannot be reset)."""
+        out: dict[str, Any] = {
+            "peak_rss_bytes": _rss("VmHWM") or _rusage_peak(),
+            "start_rss_bytes": self.rss_start,
+            "rss_scope": self.rss_scope,
+        }
+        if self.device.type == "cuda":
+            out["peak_cuda_allocated_bytes"] = torch.cuda.max_memory_allocated(self.device)
+            out["peak_cuda_reserved_bytes"] = torch.cuda.max_memory_reserved(self.device)
+        return out
+
+
+def _reset_rss_peak() -> bool:
+    # Linux resets VmHWM of this process when "5" is written to clear_refs.
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _rss(key: str) -> int | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _rusage_peak() -> int | None:
+    try:
+        import resource
+    except ImportError:  # Windows
+        return None
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak if sys.platform == "darwin" else peak * 1024)  # bytes on macOS, KiB else
+
+
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def infer(loaded: LoadedModel, sample: Sample) -> tuple[dict[str, torch.Tensor], float]:
+    """Run the model on one sample: (outputs, seconds). Bad images become UsageErrors that
+    name the file."""
+    left = sample["left"][None].to(loaded.device)
+    right = sample["right"][None].to(loaded.device)
+    _synchronize(loaded.device)
+    start = time.perf_counter()
+    try:
+        with torch.inference_mode():
+            outputs = loaded.model(left, right)
+    except ValueError as err:  # the models' own input checks, written for users
+        raise UsageError(f"{sample['meta']['path']}: {err}") from None
+    _synchronize(loaded.device)
+    return outputs, time.perf_counter() - start
+
+
+def kitti_submission(folder: str | Path) -> Sink:
+    """A sink writing ``folder/disp_0/<frame>.png`` as the KITTI benchmark expects: uint16
+    round(d * 256), at least 1 at every pixel (the prediction is dense)."""
+    folder = Path(folder) / "disp_0"
+
+    def write(sample: Sample, pred: np.ndarray, _outputs) -> None:
+        dense = np.clip(np.nan_to_num(pred, nan=0.0, posinf=0.0), 0, None)
+        write_kitti_png(folder / f"{sample['meta']['frame']}.png", dense, np.ones(pred.shape, bool))
+
+    return write
+
+
+def figures(folder: str | Path, max_disp: float, max_entropy: float | None) -> Sink:
+    """A sink writing ``<frame>_disp.png``, ``<frame>_error.png`` (where there is ground
+    truth) and ``<frame>_entropy.png`` (cost-volume models) into ``folder``."""
+    folder = Path(folder)
+
+    def write(sample: Sample, pred: np.ndarray, outputs) -> None:
+        stem = folder / sample["meta"]["frame"]
+        atomic_write_bytes(f"{stem}_disp.png", visualize.disparity_png(pred, max_disp))
+        if bool(sample["valid"].any()):
+            png = visualize.error_png(pred, sample["disp"], sample["valid"])
+            atomic_write_bytes(f"{stem}_error.png", png)
+        if "entropy" in outputs:
+            png = visualize.entropy_png(outputs["entropy"][0], max_entropy)
+            atomic_write_bytes(f"{stem}_entropy.png", png)
+
+    return write
+
+
+# ---------------------------------------------------------------------------- the loop
+
+
+def evaluate(
+    loaded: LoadedModel,
+    dataset: StereoDataset,
+    limit: int = 0,
+    warmup: int = 1,
+    sinks: Sequence[Sink] = (),
+    progress: bool = False,
+) -> EvalResult:
+    """Score ``loaded`` on the first ``limit`` frames of ``dataset`` (0: all); see the module
+    docstring for regions, aggregates, runtime and memory."""
+    count = min(limit or len(dataset), len(dataset))
+    if count == 0:
+        raise DatasetError(f"{dataset.name}: split {dataset.split!r} holds no frames to evaluate")
+    memory = PeakMemory(loaded.device)
+    first = dataset[0]
+    for _ in range(warmup):
+        infer(loaded, first)
+    pooled = {region: PooledMetrics() for region in REGIONS}
+    rows: list[dict[str, Any]] = []
+    frames = range(count)
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, desc=f"eval {loaded.spec}", unit="frame", disable=None)
+    for index in frames:
+        sample = first if index == 0 else dataset[index]
+        outputs, seconds = infer(loaded, sample)
+        pred = to_numpy(outputs["disp"][0]).astype(np.float32)
+        rows.append(_score(sample, pred, pooled, dataset.max_disp, seconds))
+        for sink in sinks:
+            sink(sample, pred, outputs)
+    present = [r for r in REGIONS if any(r in row["metrics"] for row in rows)]
+    times = [row["runtime_s"] for row in rows]
+    return EvalResult(
+        per_image=rows,
+        per_image_mean={
+            r: mean_per_image([row["metrics"][r] for row in rows if r in row["metrics"]])
+            for r in present
+        },
+        pooled={r: pooled[r].result() for r in present},
+        runtime={
+            "mean_s": statistics.fmean(times),
+            "median_s": statistics.median(times),
+            "frames": len(times),
+            "warmup_calls": warmup,
+            "device": str(loaded.device),
+        },
+        memory=memory.result(),
+    )
+
+
+def _score(
+    sample: Sample, pred: np.ndarray, pooled: dict[str, PooledMetrics], max_disp: float,
+    seconds: float,
+) -> dict[str, Any]:
+    meta = sample["meta"]
+    metrics, pixels = {}, {}
+    for region, mask in region_masks(sample).items():
+        before = pooled[region].count
+        try:
+            metrics[region] = pooled[region].update(pred, sample["disp"], mask, max_disp)
+        except ValueError as err:  # a prediction of another size than its ground truth
+            raise UsageError(f"{meta['path']}: {err}") from None
+        pixels[region] = pooled[region].count - before
+    return {
+        "index": meta["index"],
+        "frame": meta["frame"],
+        "path": meta["path"],
+        "size": list(pred.shape),
+        "runtime_s": seconds,
+        "pixels": pixels,
+        "metrics": metrics,
+    }
+
+
+# ---------------------------------------------------------------------------- the command
+
+
+def environment(device: torch.device) -> dict[str, Any]:
+    """Versions and machine facts that a result depends on."""
+    import dicc
+
+    facts = {
+        "dicc_version": dicc.__version__,
+        "torch_version": torch.__version__,
+        "python": platform.python_version(),
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "device": str(device),
+        "torch_threads": torch.get_num_threads(),
+    }
+    if device.type == "cuda":
+        facts["gpu"] = torch.cuda.get_device_name(device)
+    return facts
+
+
+def run_eval(config: EvalConfig, progress: bool = False) -> EvalResult:
+    """Resolve the model and dataset of ``config``, evaluate, write what it asks for."""
+    from dicc.checkpoint import write_json
+    from dicc.distributed import pick_device
+
+    config.validate()
+    dataset = open_dataset(config.data, config.split, config.max_disp)
+    device = pick_device(config.device)
+    loaded = resolve_model(
+        config.model, config.max_disp, device, config.allow_untrained,
+        default_max_disp=round_max_disp(dataset.max_disp),
+    )
+    if loaded.max_disp < dataset.max_disp:
+        print(
+            f"dicc eval: note: {loaded.spec} predicts at most {loaded.max_disp} px but "
+            f"{dataset.name} scores ground truth up to {dataset.max_disp:g} px; "
+            "pass --max-disp to match them",
+            file=sys.stderr,
+        )
+    sinks = []
+    if config.kitti_submission:
+        sinks.append(kitti_submission(config.kitti_submission))
+    if config.figures:
+        # A flat distribution over the D' candidates has entropy log D'.
+        max_entropy = np.log(loaded.model.num_candidates) if loaded.has_entropy else None
+        sinks.append(figures(config.figures, dataset.max_disp, max_entropy))
+    result = evaluate(loaded, dataset, config.limit, config.warmup, sinks, progress)
+    result.model = {
+        "spec": loaded.spec, "name": loaded.name, "source": loaded.source,
+        "max_disp": loaded.max_disp, "config": loaded.config, "checkpoint": loaded.checkpoint,
+    }
+    result.dataset = {
+        "spec": config.data, "name": dataset.name, "split": dataset.split,
+        "max_disp": dataset.max_disp, "frames": len(dataset), "evaluated": len(result.per_image),
+    }
+    result.environment = {**environment(loaded.device), "eval_config": asdict(config)}
+    if config.out:
+        write_json(config.out, result.to_json())
+    return result
+
+
+# ---------------------------------------------------------------------------- the table
+
+
+def format_table(result: EvalResult) -> str:
+    """Aggregated metrics per region (rows) and metric (columns), then runtime and memory."""
+    if not result.scored:
+        return "\n".join(["no ground truth in these frames: nothing was scored",
+                          *_footer(result)])
+    header = ["region", "agg", "px", *KEYS]
+    rows = []
+    for region in result.pooled:
+        pixels = sum(row["pixels"].get(region, 0) for row in result.per_image)
+        for agg, table in (("pooled", result.pooled), ("mean", result.per_image_mean)):
+            cells = [f"{table[region][key]:.3f}" for key in KEYS]
+            rows.append([region if agg == "pooled" else "", agg, f"{pixels:,}", *cells])
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    lines = ["  ".join(c.rjust(w) if i > 1 else c.ljust(w) for i, (c, w) in
+                       enumerate(zip(cells, widths, strict=True))).rstrip()
+             for cells in [header, *rows]]
+    return "\n".join([*lines, *_footer(result)])
+
+
+def _footer(result: EvalResult) -> list[str]:
+    runtime, memory = result.runtime, result.memory
+    lines = [
+        f"runtime: {1e3 * runtime['median_s']:.1f} ms/frame median, "
+        f"{1e3 * runtime['mean_s']:.1f} ms mean over {runtime['frames']} frames on "
+        f"{runtime['device']} (after {runtime['warmup_calls']} warm-up calls)"
+    ]
+    parts = []
+    if memory.get("peak_cuda_allocated_bytes") is not None:
+        parts.append(f"{memory['peak_cuda_allocated_bytes'] / 2**20:.0f} MiB CUDA allocated")
+    if memory.get("peak_rss_bytes"):
+        parts.append(f"{memory['peak_rss_bytes'] / 2**20:.0f} MiB resident "
+                     f"({memory['rss_scope']} peak)")
+    lines.append("peak memory: " + (", ".join(parts) or "unknown on this platform"))
+    return lines

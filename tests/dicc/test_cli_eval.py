@@ -1,0 +1,67 @@
+"""`dicc eval` end to end: in process through dicc.cli.main, and once as a subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from dicc.cli import main
+
+
+def test_sgbm_on_motorcycle_prints_a_table_and_writes_json(tmp_path, capsys):
+    out = tmp_path / "results.json"
+    assert main(["eval", "--model", "sgbm", "--data", "motorcycle", "--out", str(out),
+                 "--device", "cpu"]) == 0
+    printed = capsys.readouterr().out
+    assert "sgbm on motorcycle" in printed and "pooled" in printed and "runtime:" in printed
+    data = json.loads(out.read_text())
+    pooled = data["aggregate"]["pooled"]["all"]
+    # OpenCV SGBM on the quarter-size Motorcycle: a few pixels EPE, far from a broken matcher.
+    assert 1 < pooled["epe"] < 4 and pooled["bad_3"] < 25
+    assert data["model"]["config"]["name"] == "sgbm" and data["dataset"]["name"] == "motorcycle"
+
+
+def test_ssd_on_rds_with_submission_and_figures(rds_file, tmp_path, capsys):
+    argv = ["eval", "--model", "ssd", "--data", str(rds_file), "--limit", "1", "--device", "cpu",
+            "--kitti-submission", str(tmp_path / "sub"), "--figures", str(tmp_path / "fig")]
+    assert main(argv) == 0
+    with Image.open(tmp_path / "sub" / "disp_0" / "test" / "0.png") as image:
+        raw = np.asarray(image)
+    assert raw.dtype == np.uint16 and raw.shape == (64, 96) and raw.min() >= 1
+    assert (tmp_path / "fig" / "test" / "0_error.png").is_file()
+    assert "1 of 2 frames" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--model", "nope", "--data", "motorcycle"], "unknown model 'nope'"),
+        (["--model", "ssd", "--data", "kitty"], "unknown dataset spec 'kitty'"),
+        (["--model", "dicc", "--data", "motorcycle"], "has learnable weights"),
+        (["--model", "dicc-rds", "--data", "motorcycle"], "is not shipped yet"),
+        (["--model", "ssd", "--data", "motorcycle", "--limit", "-1"], "--limit must be >= 0"),
+    ],
+)
+def test_usage_errors_are_one_line_and_exit_2(argv, message, capsys):
+    assert main(["eval", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dicc eval: error: ") and message in err and err.count("\n") == 1
+
+
+def test_an_empty_dataset_names_its_folder(tmp_path, capsys):
+    assert main(["eval", "--model", "ssd", "--data", f"pairs:{tmp_path}"]) == 2
+    assert f"no stereo pairs found in {tmp_path}" in capsys.readouterr().err
+
+
+def test_the_command_exits_2_without_a_traceback():
+    done = subprocess.run(
+        [sys.executable, "-m", "dicc", "eval", "--model", "ssd", "--data", "kitti2015:/nowhere"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.startswith("dicc eval: error: kitti2015: root /nowhere is not a folder")

@@ -1,0 +1,161 @@
+"""The project's run of the installed invariance suite (on dicc, ssd, and Baseline3D as a
+negative control), plus checks that it certifies a user's model defined outside the repo."""
+
+import os
+import subprocess
+import sys
+import textwrap
+import xml.etree.ElementTree as ET
+
+from dicc.evaluation.invariance_suite import (  # noqa: F401  (collected by pytest)
+    test_chunked_matching_equals_parallel,
+    test_cost_slice_depends_only_on_its_shift,
+    test_permuting_shifts_permutes_cost_slices,
+    test_shifting_right_image_moves_cost_volume,
+)
+
+# Models a researcher might bring, defined outside the repository. Each breaks (or keeps) a
+# different property, so that together they show that every test of the suite can fail.
+USER_MODELS = textwrap.dedent(
+    '''
+    import torch
+    import torch.nn.functional as F
+    from torch import nn
+
+    import dicc
+
+
+    def shift(feat, s):
+        width = feat.shape[-1]
+        padded = F.pad(feat, (max(s, 0), max(-s, 0)))
+        start = max(s, 0) - s
+        return padded[..., start : start + width]
+
+
+    class Correlation(nn.Module):
+        """Displacement-invariant: cost = -<left, shifted right> per shift."""
+
+        def __init__(self):
+            super().__init__()
+            torch.manual_seed(0)
+            self.conv = nn.Conv2d(3, 8, 3, stride=3)
+
+        def features(self, image):
+            return self.conv(image)
+
+        def matching_cost(self, feat_left, feat_right, shifts):
+            costs = [-(feat_left * shift(feat_right, s)).mean(1) for s in shifts]
+            return torch.stack(costs, dim=1)
+
+
+    class Normalised(Correlation):
+        """Cost centred over the candidates (over each chunk when chunked): couples shifts."""
+
+        matching_mode = "parallel"
+        chunk_size = 4
+
+        def _centred(self, feat_left, feat_right, shifts):
+            cost = super().matching_cost(feat_left, feat_right, shifts)
+            return cost - cost.mean(dim=1, keepdim=True)
+
+        def matching_cost(self, feat_left, feat_right, shifts):
+            shifts = list(shifts)
+            if self.matching_mode == "parallel":
+                return self._centred(feat_left, feat_right, shifts)
+            n = self.chunk_size
+            chunks = [shifts[i : i + n] for i in range(0, len(shifts), n)]
+            return torch.cat([self._centred(feat_left, feat_right, c) for c in chunks], dim=1)
+
+
+    class GridPooled(Correlation):
+        """Adds features pooled on a fixed 8x8 grid: features do not move with the image."""
+
+        def features(self, image):
+            x = self.conv(image)
+            pooled = F.avg_pool2d(x, 8, ceil_mode=True)
+            return x + F.interpolate(pooled, size=x.shape[-2:], mode="bilinear")
+
+
+    def make_correlation():
+        return Correlation()
+
+
+    def make_normalised():
+        return Normalised()
+
+
+    def make_grid_pooled():
+        return GridPooled()
+
+
+    def make_baseline3d():
+        torch.manual_seed(0)
+        return dicc.build_model("baseline3d")
+    '''
+)
+
+TESTS = {
+    "permutation": "test_permuting_shifts_permutes_cost_slices",
+    "chunked": "test_chunked_matching_equals_parallel",
+    "locality": "test_cost_slice_depends_only_on_its_shift",
+    "shift": "test_shifting_right_image_moves_cost_volume",
+}
+
+# factory -> property -> outcome the suite must report for it
+EXPECTED = {
+    "make_correlation": {
+        "permutation": "passed", "chunked": "skipped", "locality": "passed", "shift": "passed",
+    },
+    "make_normalised": {
+        "permutation": "passed", "chunked": "failed", "locality": "failed", "shift": "passed",
+    },
+    "make_grid_pooled": {
+        "permutation": "passed", "chunked": "skipped", "locality": "passed", "shift": "failed",
+    },
+    "make_baseline3d": {
+        "permutation": "failed", "chunked": "skipped", "locality": "failed", "shift": "passed",
+    },
+}
+
+
+def _outcomes(junit: str) -> dict[str, str]:
+    outcomes = {}
+    for case in ET.parse(junit).getroot().iter("testcase"):
+        kinds = {child.tag for child in case}
+        outcome = "failed" if kinds & {"failure", "error"} else "passed"
+        outcomes[case.get("name")] = "skipped" if "skipped" in kinds else outcome
+    return outcomes
+
+
+def test_suite_certifies_user_models_defined_outside_the_repo(tmp_path):
+    (tmp_path / "user_models.py").write_text(USER_MODELS)
+    (tmp_path / "pytest.ini").write_text("[pytest]\naddopts = --strict-markers\n")
+    command = [
+        sys.executable, "-m", "pytest", "--pyargs", "dicc.evaluation.invariance_suite",
+        "-m", "invariance", "-c", str(tmp_path / "pytest.ini"), "-p", "no:cacheprovider",
+        f"--junitxml={tmp_path / 'junit.xml'}", "-q",
+    ]
+    for factory in EXPECTED:
+        command += ["--stereo-model", f"user_models:{factory}"]
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    result = subprocess.run(
+        command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
+    outcomes = _outcomes(str(tmp_path / "junit.xml"))
+    expected = {
+        f"{TESTS[prop]}[user_models:{factory}]": outcome
+        for factory, props in EXPECTED.items()
+        for prop, outcome in props.items()
+    }
+    assert outcomes == expected, result.stdout[-3000:]
+    assert result.returncode == 1  # some tests failed, as they must
+
+
+def test_bad_stereo_model_spec_is_a_usage_error(tmp_path):
+    command = [
+        sys.executable, "-m", "pytest", "--pyargs", "dicc.evaluation.invariance_suite",
+        "-m", "invariance", "--stereo-model", "no_such_module:make", "-p", "no:cacheprovider",
+    ]
+    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 4
+    assert "cannot import no_such_module" in result.stderr + result.stdout

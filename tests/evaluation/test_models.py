@@ -1,0 +1,64 @@
+"""Resolving --model: classical, registry, pretrained and checkpoint specs."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import dicc
+from dicc.checkpoint import save_checkpoint
+from dicc.errors import UsageError
+from dicc.evaluation.classical import SGBM
+from dicc.evaluation.models import PRETRAINED, resolve_model, round_max_disp
+
+
+def _pair(height: int = 48, width: int = 72):
+    generator = torch.Generator().manual_seed(0)
+    return tuple(torch.rand(1, 3, height, width, generator=generator) for _ in range(2))
+
+
+def test_sgbm_and_ssd_resolve_by_name():
+    sgbm = resolve_model("sgbm", max_disp=32)
+    assert isinstance(sgbm.model, SGBM) and sgbm.source == "classical"
+    assert sgbm.config["max_disp"] == 32 and not sgbm.has_entropy
+    ssd = resolve_model("ssd", default_max_disp=24)
+    assert ssd.source == "registry" and ssd.max_disp == 24 and ssd.has_entropy
+    assert not ssd.model.training
+
+
+def test_untrained_learnable_models_are_refused_unless_allowed():
+    with pytest.raises(UsageError, match="learnable weights.*dicc train.*--allow-untrained"):
+        resolve_model("dicc", max_disp=12)
+    loaded = resolve_model("dicc-norefine", max_disp=12, allow_untrained=True)
+    assert loaded.name == "dicc-norefine" and loaded.source == "registry"
+
+
+def test_unknown_names_and_unshipped_pretrained_weights_are_usage_errors():
+    with pytest.raises(UsageError, match="unknown model 'sgmb'.*sgbm"):
+        resolve_model("sgmb")
+    for name in PRETRAINED:
+        with pytest.raises(UsageError, match=f"'{name}' is not shipped yet: train one with"):
+            resolve_model(name)
+    with pytest.raises(UsageError, match="no checkpoint at runs/none"):
+        resolve_model("runs/none")
+
+
+def test_a_checkpoint_resolves_with_its_own_range_or_another(tmp_path):
+    torch.manual_seed(0)
+    model = dicc.build_model("dicc-norefine", max_disp=12).eval()
+    save_checkpoint(model, tmp_path / "run" / "best", step=3)
+    loaded = resolve_model(str(tmp_path / "run" / "best.safetensors"))
+    assert loaded.source == "checkpoint" and loaded.max_disp == 12
+    assert loaded.checkpoint["step"] == 3
+    left, right = _pair()
+    with torch.no_grad():
+        assert torch.equal(loaded.model(left, right)["disp"], model(left, right)["disp"])
+    # The per-shift weights serve any number of candidates: the same weights at 24 px.
+    wider = resolve_model(str(tmp_path / "run"), max_disp=24)  # a run folder: its best
+    assert wider.max_disp == 24 and wider.model.num_candidates == 8
+    for key, value in model.state_dict().items():
+        assert torch.equal(wider.model.state_dict()[key], value)
+
+
+def test_round_max_disp_rounds_up_to_the_cost_volume_grid():
+    assert [round_max_disp(d) for d in (12, 12.5, 64, 216, 1)] == [12, 15, 66, 216, 3]
