@@ -15,8 +15,13 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install --quiet $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[dev]'
 	touch $(STAMP)
 
+# The main job end to end on embedded defaults: fresh random-dot stereograms, the shipped
+# DICC checkpoint scored on their test split, and a prediction on the real Middlebury
+# Motorcycle pair that scikit-image ships. Everything lands in out/.
 demo: $(STAMP)
-	$(VENV)/bin/rdsgen --n 20 --out out/demo.h5 --preview out/demo-preview.png --force
+	$(VENV)/bin/rdsgen --n 40 --seed 7 --out out/demo.h5 --preview out/demo-preview.png --force
+	$(VENV)/bin/dicc eval --model dicc-rds --data out/demo.h5 --split test --out out/demo-eval.json
+	$(VENV)/bin/dicc predict --data motorcycle --model dicc-rds --out out/motorcycle.png --entropy
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -54,6 +54,10 @@ def check_pair(left: Tensor, right: Tensor, min_size: int, model: str) -> tuple[
             f"{model} needs images of at least {min_size}x{min_size} pixels, got "
             f"{height}x{width}: use a larger crop or upsample the pair"
         )
+    if torch.compiler.is_exporting():
+        # Value checks need data, and an exported graph (dicc export) has no Python to raise
+        # with; the sizes stay symbolic.
+        return height, width
     for side, image in (("left", left), ("right", right)):
         if not bool(torch.isfinite(image).all()):
             raise ValueError(f"{side} image contains NaN or inf: clean the input first")
@@ -83,7 +87,8 @@ def pad_to_multiple(image: Tensor, multiple: int) -> Tensor:
     height, width = image.shape[-2:]
     pad_h = -height % multiple
     pad_w = -width % multiple
-    if pad_h == 0 and pad_w == 0:
+    # Under torch.export the sizes are symbolic: pad (maybe by zero) rather than branch.
+    if not torch.compiler.is_exporting() and pad_h == 0 and pad_w == 0:
         return image
     return F.pad(image, (0, pad_w, 0, pad_h), mode="replicate")
 

@@ -95,16 +95,28 @@ def match_candidates(
     """Cost volume (B, len(shifts), h, w) from features (B, C, h, w), one slice per shift in
     the given order, each computed by ``pair_cost`` on its (left, shifted right) pair."""
     check_feature_pair(feat_left, feat_right)
+    return run_in_chunks(
+        lambda chunk: _cost_of_shifts(pair_cost, feat_left, feat_right, chunk),
+        shifts, mode, chunk_size,
+    )
+
+
+def run_in_chunks(
+    cost_of_shifts: Callable[[list[int]], Tensor],
+    shifts: Sequence[int],
+    mode: str = "parallel",
+    chunk_size: int = 8,
+) -> Tensor:
+    """(B, len(shifts), h, w) from ``cost_of_shifts(chunk) -> (B, len(chunk), h, w)``, called
+    on all shifts at once (``parallel``) or on ``chunk_size`` of them at a time (``chunked``)."""
     shifts = as_shift_list(shifts)
     if mode == "parallel":
-        return _cost_of_shifts(pair_cost, feat_left, feat_right, shifts)
+        return cost_of_shifts(shifts)
     if mode == "chunked":
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
         chunks = [shifts[i : i + chunk_size] for i in range(0, len(shifts), chunk_size)]
-        return torch.cat(
-            [_cost_of_shifts(pair_cost, feat_left, feat_right, c) for c in chunks], dim=1
-        )
+        return torch.cat([cost_of_shifts(chunk) for chunk in chunks], dim=1)
     raise ValueError(f"unknown matching mode {mode!r}: use one of {', '.join(MATCHING_MODES)}")
 
 

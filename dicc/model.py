@@ -7,30 +7,37 @@ Registry names and what their Refine Net sees (``refine`` option):
 - ``dicc-norefine``: no refine net, ``disp`` is the upsampled soft-argmin;
 - ``dicc-refine``: refine net on the disparity and left image only;
 - ``dicc-warp``: refine net with the right image warped by the coarse disparity.
+
+``matching_impl`` picks how the Matching Net runs (same weights, same result up to float
+rounding, see dicc.fast_matching): ``fast`` (default), ``split`` or ``plain``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from torch import Tensor
 
 from dicc.errors import UsageError
+from dicc.fast_matching import MATCHING_IMPLS, split_matching_cost
 from dicc.features import FeatureNet
 from dicc.inputs import normalize
 from dicc.matching import MatchingNet
 from dicc.refine import REFINE_INPUTS, RefineNet, warp_right
-from dicc.stereo import PerShiftConfig, PerShiftModel
+from dicc.stereo import PerShiftConfig, PerShiftModel, _config_option
 
 REFINE_CHOICES = ("none", *REFINE_INPUTS)
 
 
 @dataclass(frozen=True)
 class DICCConfig(PerShiftConfig):
-    """``refine``: none | plain | entropy | warp (see module docstring)."""
+    """``refine``: none | plain | entropy | warp; ``matching_impl``: fast | split | plain
+    (see module docstring)."""
 
     name: str = "dicc"
     refine: str = "entropy"
+    matching_impl: str = "fast"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -38,12 +45,18 @@ class DICCConfig(PerShiftConfig):
             raise UsageError(
                 f"refine must be one of {', '.join(REFINE_CHOICES)}, got {self.refine!r}"
             )
+        if self.matching_impl not in MATCHING_IMPLS:
+            raise UsageError(
+                f"matching_impl must be one of {', '.join(MATCHING_IMPLS)}, "
+                f"got {self.matching_impl!r}"
+            )
 
 
 class DICC(PerShiftModel):
     """The DICC network; see :class:`dicc.stereo.CostVolumeModel` for inputs and outputs."""
 
     config: DICCConfig
+    matching_impl = _config_option("matching_impl", "``fast``, ``split`` or ``plain``")
 
     def __init__(self, config: DICCConfig) -> None:
         super().__init__(config)
@@ -56,6 +69,15 @@ class DICC(PerShiftModel):
 
     def pair_cost(self, left: Tensor, right_shifted: Tensor) -> Tensor:
         return self.matching(left, right_shifted)
+
+    def matching_cost(self, feat_left: Tensor, feat_right: Tensor, shifts: Sequence[int]) -> Tensor:
+        impl = self.config.matching_impl
+        if impl == "plain":
+            return super().matching_cost(feat_left, feat_right, shifts)
+        return split_matching_cost(
+            self.matching, feat_left, feat_right, shifts, self.matching_mode, self.chunk_size,
+            fast=impl == "fast",
+        )
 
     def refine_disparity(
         self, disp_coarse: Tensor, left: Tensor, right: Tensor, entropy: Tensor

@@ -169,7 +169,9 @@ class CostVolumeModel(StereoModel):
         feats = self.features(torch.cat([left, right], dim=0))
         feat_left, feat_right = feats[:batch], feats[batch:]
         cost = self.matching_cost(feat_left, feat_right, range(self.num_candidates))
-        disp_grid, entropy_grid = project(cost)
+        # At least float32 here: under bf16 autocast the cost comes in bf16, whose 8-bit
+        # mantissa would leave the soft-argmin up to D'/256 cells off.
+        disp_grid, entropy_grid = project(cost.to(torch.promote_types(cost.dtype, torch.float32)))
         full = left.shape[-2:]
         disp_coarse = upsample(disp_grid, full, scale=self.feature_stride)
         entropy = upsample(entropy_grid, full)

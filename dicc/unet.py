@@ -60,7 +60,12 @@ class UNet(nn.Module):
 
     def decode(self, x: Tensor) -> list[Tensor]:
         """Decoder output of every level, finest (level 0, input size) first."""
-        skips = [self.level0(x)]
+        return self.decode_from_level0(self.level0(x))
+
+    def decode_from_level0(self, first: Tensor) -> list[Tensor]:
+        """:meth:`decode` given the output of ``level0`` (so that it can be computed another
+        way, see dicc.fast_matching)."""
+        skips = [first]
         for down in self.down:
             skips.append(down(skips[-1]))
         x = skips.pop()

@@ -135,8 +135,16 @@ def _with_max_disp(model, max_disp: int, spec: str):
     import dicc
     from dicc.checkpoint import state_mismatch
     from dicc.registry import spec_of
+    from dicc.stereo import CostVolumeModel
 
     name, options = spec_of(model)
+    if not isinstance(model, CostVolumeModel):
+        # A regression net's output is max_disp * sigmoid(.): another range would rescale
+        # every prediction instead of widening a search.
+        raise UsageError(
+            f"checkpoint {spec} ({name}) predicts disparities up to its trained "
+            f"{model.config.max_disp} px and cannot run at --max-disp {max_disp}: drop --max-disp"
+        )
     rebuilt = dicc.build_model(name, **{**options, "max_disp": max_disp})
     state = model.state_dict()
     problems = state_mismatch(rebuilt, state)

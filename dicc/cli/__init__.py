@@ -20,6 +20,9 @@ SUBCOMMANDS: dict[str, str] = {
     "train": "dicc.cli.train",
     "eval": "dicc.cli.eval",
     "predict": "dicc.cli.predict",
+    "report": "dicc.cli.report",
+    "bench": "dicc.cli.bench",
+    "export": "dicc.cli.export",
 }
 
 

@@ -43,7 +43,7 @@ def test_ssd_on_rds_with_submission_and_figures(rds_file, tmp_path, capsys):
         (["--model", "nope", "--data", "motorcycle"], "unknown model 'nope'"),
         (["--model", "ssd", "--data", "kitty"], "unknown dataset spec 'kitty'"),
         (["--model", "dicc", "--data", "motorcycle"], "has learnable weights"),
-        (["--model", "dicc-rds", "--data", "motorcycle"], "is not shipped yet"),
+        (["--model", "dicc-photo", "--data", "motorcycle"], "is not shipped yet"),
         (["--model", "ssd", "--data", "motorcycle", "--limit", "-1"], "--limit must be >= 0"),
     ],
 )

@@ -66,7 +66,8 @@ def test_refusals_are_one_line_and_exit_2(scene, tmp_path, capsys):
     broken = tmp_path / "broken.png"
     broken.write_bytes(b"\x89PNG\r\n\x1a\n truncated")
     cases = [
-        ([left, str(scene / "ok" / "im1.png")], "'dicc-rds' is not shipped yet"),
+        ([left, str(scene / "ok" / "im1.png"), "--model", "dicc-photo"],
+         "'dicc-photo' is not shipped yet"),
         ([left, str(small), "--model", "sgbm"], "is 200x120 but"),
         ([left, str(broken), "--model", "sgbm"], "broken.png: corrupt or truncated image"),
         ([left, str(scene / "ok" / "im1.png"), "--model", "sgbm", "--entropy"], "no entropy"),

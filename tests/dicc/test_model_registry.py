@@ -21,7 +21,8 @@ def test_unknown_name_lists_the_names():
 
 
 def test_unknown_option_lists_the_options():
-    with pytest.raises(UsageError, match="no option widths.*chunk_size, matching_mode"):
+    with pytest.raises(UsageError,
+                       match="no option widths.*chunk_size, matching_impl, matching_mode"):
         dicc.build_model("dicc", widths=3)
 
 
@@ -56,6 +57,7 @@ def test_config_records_runtime_changes_of_matching_mode():
 def test_model_options_lists_defaults():
     assert model_options("dicc-warp") == {
         "max_disp": 192, "matching_mode": "parallel", "chunk_size": 8, "refine": "warp",
+        "matching_impl": "fast",
     }
     assert model_options("baseline3d") == {"max_disp": 192}
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import dicc
-from dicc.checkpoint import save_checkpoint
+from dicc.checkpoint import available_pretrained, save_checkpoint
 from dicc.errors import UsageError
 from dicc.evaluation.classical import SGBM
 from dicc.evaluation.models import PRETRAINED, resolve_model, round_max_disp
@@ -36,7 +36,9 @@ def test_untrained_learnable_models_are_refused_unless_allowed():
 def test_unknown_names_and_unshipped_pretrained_weights_are_usage_errors():
     with pytest.raises(UsageError, match="unknown model 'sgmb'.*sgbm"):
         resolve_model("sgmb")
-    for name in PRETRAINED:
+    unshipped = [name for name in PRETRAINED if name not in available_pretrained()]
+    assert unshipped, "every planned checkpoint is shipped: this check needs another name"
+    for name in unshipped:
         with pytest.raises(UsageError, match=f"'{name}' is not shipped yet: train one with"):
             resolve_model(name)
     with pytest.raises(UsageError, match="no checkpoint at runs/none"):
@@ -58,6 +60,14 @@ def test_a_checkpoint_resolves_with_its_own_range_or_another(tmp_path):
     assert wider.max_disp == 24 and wider.model.num_candidates == 8
     for key, value in model.state_dict().items():
         assert torch.equal(wider.model.state_dict()[key], value)
+
+
+def test_a_regression_checkpoint_refuses_another_range(tmp_path):
+    # Its output is max_disp * sigmoid(.): another range would silently rescale every pixel.
+    save_checkpoint(dicc.build_model("regression", max_disp=24), tmp_path / "reg", step=1)
+    assert resolve_model(str(tmp_path / "reg"), max_disp=24).max_disp == 24
+    with pytest.raises(UsageError, match="cannot run at --max-disp 48"):
+        resolve_model(str(tmp_path / "reg"), max_disp=48)
 
 
 def test_round_max_disp_rounds_up_to_the_cost_volume_grid():
