@@ -1,14 +1,15 @@
 """``dicc bench``: every model side by side, in one run, on the same inputs.
 
 A *case* is a model with options: a preset label (:data:`PRESETS`) or a registry name,
-optionally followed by ``:option=value,...`` (``dicc:chunk_size=16``, ``dicc:compile=default``;
-``compile`` is torch.compile's mode, not a model option). A *size* is ``HxW:D``, pixels and
-max disparity. Every (size, case, precision) is measured in a fresh process on the CPU
-(dicc.bench_measure), so that each peak RSS is that measurement's own; on a GPU, in this
-process with CUDA's own peak counter. The inputs are one random-dot stereogram per size
-(rdsgen, seed 0, disparities up to 3/4 of D), shared by all cases. Each row is compared with
-its *plain reference*, the same model with ``matching_impl=plain`` in fp32 (same matching
-mode, eager): speed-up and the largest disparity difference.
+optionally followed by ``:option=value,...`` (``dicc:chunk_size=16``, ``dicc:compile=default``,
+``dicc-plain:precision=fp32``; ``compile`` (torch.compile's mode) and ``precision`` (measure
+this case only in these precisions, ``+``-separated) are not model options). A *size* is
+``HxW:D``, pixels and max disparity. Every (size, case, precision) is measured in a fresh
+process on the CPU (dicc.bench_measure), so that each peak RSS is that measurement's own; on
+a GPU, in this process with CUDA's own peak counter. The inputs are one random-dot
+stereogram per size (rdsgen, seed 0, disparities up to 3/4 of D), shared by all cases. Each
+row is compared with its *plain reference*, the same model with ``matching_impl=plain`` in
+fp32 (same matching mode, eager): speed-up and the largest disparity difference.
 
 Row keys (JSON): case, name, options, compile, size, height, width, max_disp, precision,
 device, threads, latency_ms (median), latency_min_ms, fps, peak_mib (RSS high-water or CUDA max
@@ -73,12 +74,13 @@ class BenchSize:
 @dataclass(frozen=True)
 class BenchCase:
     """A model to measure: ``label`` as given, registry (or ``sgbm``) ``name``, its options,
-    and the torch.compile mode ("" = eager)."""
+    the torch.compile mode ("" = eager) and the precisions it is limited to (() = all)."""
 
     label: str
     name: str
     options: dict[str, Any] = field(default_factory=dict)
     compile: str = ""
+    precisions: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -145,7 +147,8 @@ def parse_case(text: str) -> BenchCase:
         raise UsageError(f"case {text!r}: compile must be one of {', '.join(COMPILE_MODES)}")
     if compile_mode and name == "sgbm":
         raise UsageError(f"case {text!r}: sgbm is OpenCV, there is nothing to compile")
-    return BenchCase(text, name, options, compile_mode)
+    precisions = tuple(filter(None, str(options.pop("precision", "")).split("+")))
+    return BenchCase(text, name, options, compile_mode, precisions)
 
 
 def _learned(case: BenchCase, max_disp: int) -> bool:
@@ -237,13 +240,21 @@ def _row_key(row: dict[str, Any]) -> tuple:
 def plan(config: BenchConfig) -> list[tuple[BenchSize, BenchCase, str]]:
     """(size, case, precision) of every measurement, references first within a size (so that
     every other row can be compared with its reference as soon as it is measured)."""
+    from dicc.bench_measure import PRECISIONS
+
     sizes = [parse_size(s) for s in config.sizes]
     cases = [parse_case(c) for c in config.cases]
     tasks = []
     for size in sizes:
         rows = []
         for case in cases:
-            precisions = config.precisions if _learned(case, size.max_disp) else ("fp32",)
+            precisions = case.precisions or config.precisions
+            for precision in precisions:
+                if precision not in PRECISIONS:
+                    raise UsageError(f"precision {precision!r} ({case.label}): choose from "
+                                     f"{', '.join(PRECISIONS)}")
+            if not _learned(case, size.max_disp):
+                precisions = ("fp32",)
             rows += [(size, case, p) for p in dict.fromkeys(precisions)]
         # A stable sort: references first, the rest in the order asked for.
         rows.sort(key=lambda r: not (r[1].options.get("matching_impl") == "plain"
@@ -278,11 +289,8 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
     """Measure everything ``config`` asks for; return the JSON document (machine, command,
     config, peaks, rows). ``report(row)`` is called as each row is done; with ``json`` set the
     document is rewritten after every row (``resume`` skips rows it already holds)."""
-    from dicc.bench_measure import PRECISIONS, Task, measure, measure_peak, save_pair
+    from dicc.bench_measure import Task, measure, measure_peak, save_pair
 
-    for precision in config.precisions:
-        if precision not in PRECISIONS:
-            raise UsageError(f"precision {precision!r}: choose from {', '.join(PRECISIONS)}")
     _check_device(config.device)
     if config.repeats < 1 or config.warmup < 0:
         raise UsageError("--repeats must be at least 1 and --warmup at least 0")

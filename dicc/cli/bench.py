@@ -5,10 +5,12 @@
     dicc bench --models dicc dicc-plain baseline3d sgbm --sizes 384x1280:192
     dicc bench --models dicc dicc:chunk_size=16 dicc:chunk_size=32 --sizes 384x1280:192
     dicc bench --precision fp32 bf16 --json out/bench.json --markdown docs/benchmarks.md
+    dicc bench --precision fp32 bf16 --models dicc dicc-plain:precision=fp32 baseline3d
     dicc bench --device cuda --models dicc-parallel dicc-parallel:compile=reduce-overhead
 
-Cases are presets (--list) or registry names, with ``:option=value,...`` overrides; sizes are
-HxW:D (pixels, max disparity in pixels). On the CPU each measurement runs in a fresh process
+Cases are presets (--list) or registry names, with ``:option=value,...`` overrides (model
+options, and ``compile=MODE`` / ``precision=fp32+bf16`` for the measurement); sizes are HxW:D
+(pixels, max disparity in pixels). On the CPU each measurement runs in a fresh process
 so that its peak RSS is its own. Prints the table, the machine's measured conv/GEMM peak and
 the ratios against the performance targets; --json writes everything (rewritten after each
 row, --resume skips rows it holds), --markdown refreshes the marked section of a file.

@@ -54,6 +54,12 @@ def test_plan_measures_references_first_and_classical_methods_once():
     assert ("sgbm", "fp32") in tasks and ("sgbm", "bf16") not in tasks
     assert ("ssd", "bf16") not in tasks  # no weights: precision changes nothing
     assert ("dicc", "bf16") in tasks and ("dicc-plain", "bf16") in tasks
+    limited = BenchConfig(cases=("dicc-plain:precision=fp32", "dicc"), sizes=(TINY,),
+                          precisions=("fp32", "bf16"))
+    assert [(c.name, p) for _, c, p in plan(limited)] == [
+        ("dicc", "fp32"), ("dicc", "fp32"), ("dicc", "bf16")]
+    with pytest.raises(UsageError, match="precision 'fp8'"):
+        plan(BenchConfig(cases=("dicc:precision=fp8",), sizes=(TINY,)))
     with pytest.raises(UsageError, match="no option widths"):
         plan(BenchConfig(cases=("dicc:widths=3",), sizes=(TINY,)))
 
