@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from dicc.datasets.sample import Meta, Sample
 Transform = Callable[[Sample], Sample]
 
 
-class StereoDataset(Dataset):
+class StereoDataset(Dataset, ABC):
     """A map-style torch dataset of :class:`~dicc.datasets.sample.Sample` dicts.
 
     Subclasses set ``name``, fill ``self.max_disp`` and implement ``__len__`` and
@@ -36,12 +37,13 @@ class StereoDataset(Dataset):
         self.max_disp = float(max_disp)
         self.transform = transform
 
+    @abstractmethod
     def __len__(self) -> int:
-        raise NotImplementedError
+        """Number of samples in this split."""
 
+    @abstractmethod
     def load(self, index: int) -> Sample:
         """The untransformed sample ``index`` (0 <= index < len)."""
-        raise NotImplementedError
 
     def __getitem__(self, index: int) -> Sample:
         length = len(self)

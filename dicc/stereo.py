@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -124,7 +125,7 @@ class StereoModel(nn.Module):
         return left, right, size
 
 
-class CostVolumeModel(StereoModel):
+class CostVolumeModel(StereoModel, ABC):
     """Feature Net -> cost volume -> projection -> (refinement).
 
     ``model(left, right)`` returns
@@ -146,14 +147,14 @@ class CostVolumeModel(StereoModel):
         """D' = max_disp / 3, the number of shifts in the cost volume."""
         return self.max_disp // self.feature_stride
 
+    @abstractmethod
     def features(self, image: Tensor) -> Tensor:
         """Image (B, 1|3, H, W) in [0, 1], H and W multiples of 3 -> features (B, C, H/3, W/3)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def matching_cost(self, feat_left: Tensor, feat_right: Tensor, shifts: Sequence[int]) -> Tensor:
         """Features (B, C, h, w) each -> cost (B, len(shifts), h, w), slice i comparing left
         (y, x) with right (y, x - shifts[i]) (zeros where x - shift leaves the image)."""
-        raise NotImplementedError
 
     def refine_disparity(
         self, disp_coarse: Tensor, left: Tensor, right: Tensor, entropy: Tensor
@@ -208,9 +209,9 @@ class PerShiftModel(CostVolumeModel):
 
     config: PerShiftConfig
 
+    @abstractmethod
     def pair_cost(self, left: Tensor, right_shifted: Tensor) -> Tensor:
         """(N, C, h, w) left features and shifted right features -> cost (N, h, w)."""
-        raise NotImplementedError
 
     matching_mode = _config_option("matching_mode", "``parallel`` or ``chunked`` (dicc.matching)")
     chunk_size = _config_option("chunk_size", "shifts per chunk in ``chunked`` mode")

@@ -170,6 +170,9 @@ class _Empty(StereoDataset):
     def __len__(self) -> int:
         return 0
 
+    def load(self, index: int):
+        raise IndexError(index)  # an empty split has no sample to load
+
 
 def test_an_empty_dataset_is_refused():
     with pytest.raises(DatasetError, match="empty: split 'test' holds no frames"):
