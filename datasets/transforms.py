@@ -8,6 +8,7 @@ each epoch once :meth:`set_epoch` (or ``StereoDataset.set_epoch``) is called.
 from __future__ import annotations
 
 import zlib
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -21,7 +22,7 @@ from dicc.datasets.sample import SPATIAL_KEYS, Sample
 Range = tuple[float, float]
 
 
-class SeededTransform:
+class SeededTransform(ABC):
     """Base of the random transforms: a per-sample generator from (seed, epoch, index)."""
 
     def __init__(self, seed: int = 0):
@@ -37,8 +38,9 @@ class SeededTransform:
         salt = zlib.crc32(type(self).__name__.encode())
         return np.random.default_rng([self.seed, self.epoch, int(sample["meta"]["index"]), salt])
 
+    @abstractmethod
     def __call__(self, sample: Sample) -> Sample:
-        raise NotImplementedError
+        """The transformed sample, drawn from :meth:`rng`."""
 
 
 class Compose:
