@@ -215,7 +215,7 @@ def markdown_section(document: dict[str, Any]) -> str:
 def update_markdown(path: str | Path, document: dict[str, Any]) -> Path:
     """Replace the marked section of ``path`` (append it if the file has none, create the file
     if missing); the rest of the file is left byte for byte."""
-    from dicc.checkpoint import atomic_write
+    from dicc.files import atomic_write
 
     path = Path(path)
     text = path.read_text() if path.is_file() else ""

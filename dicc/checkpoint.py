@@ -23,10 +23,7 @@ import datetime
 import io
 import json
 import math
-import os
-import tempfile
 import uuid
-from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -38,43 +35,13 @@ from safetensors.torch import save as save_safetensors_bytes
 from torch import nn
 
 from dicc.errors import UsageError
+from dicc.files import atomic_write
 
 FORMAT = "dicc-checkpoint/1"
 WEIGHTS_SUFFIX = ".safetensors"
 SIDECAR_SUFFIX = ".json"
 STATE_SUFFIX = ".state.pt"
 _HEADER_KEY = "dicc"
-
-# mkstemp creates files readable by their owner only; a checkpoint gets the usual mode.
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)
-
-
-# ---------------------------------------------------------------------------- file writing
-
-
-def atomic_write(path: str | Path, write: Callable[[io.BufferedWriter], None]) -> Path:
-    """Call ``write(file)`` on a temporary file beside `path`, then move it onto `path`.
-
-    Raises UsageError when the folder cannot be written; the old `path` stays as it was.
-    """
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as err:
-        raise UsageError(f"cannot write {path}: {err.strerror}; choose a writable folder") from None
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            os.fchmod(handle.fileno(), 0o666 & ~_UMASK)
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def jsonable(value: Any) -> Any:

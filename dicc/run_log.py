@@ -18,7 +18,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from dicc.checkpoint import atomic_write, jsonable
+from dicc.checkpoint import jsonable
+from dicc.files import atomic_write
 
 LOG_NAME = "metrics.jsonl"
 TB_DIR = "tensorboard"
