@@ -11,16 +11,18 @@ mistakes print one line and exit with code 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 from dicc.errors import UsageError
 from rdsgen.config import RDSParams
-from rdsgen.generate import Summary, write_dataset
+from rdsgen.generate import Stopped, Summary, write_dataset
 from rdsgen.io import merge_shards
 from rdsgen.preview import write_preview
 
@@ -30,10 +32,6 @@ _TYPES = {"int": int, "float": float, "str": str}
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # argparse would print the usage block and exit
         raise UsageError(f"{message}; see rdsgen --help")
-
-
-class _Terminated(BaseException):
-    """SIGTERM, raised in the main thread so that the temporary file is cleaned up."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,7 +89,36 @@ def _check_preview_path(path: Path | None) -> None:
         raise UsageError(f"cannot write --preview {path}; choose a writable file path")
 
 
-def run(args: argparse.Namespace) -> int:
+class _SignalStop:
+    """SIGINT and SIGTERM end the run with Stopped, so that the temporary file is removed.
+
+    While frames are written the handler only records the signal and the writer polls it
+    after each frame: an exception raised from a handler can land in a weakref callback or a
+    finalizer, where Python prints a traceback and drops it.
+    """
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self.polled = False
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.received = signum
+        if not self.polled:
+            raise Stopped(signum)
+
+    def pending(self) -> int | None:
+        return self.received
+
+    @contextlib.contextmanager
+    def polling(self) -> Iterator[None]:
+        self.polled = True
+        try:
+            yield
+        finally:
+            self.polled = False
+
+
+def run(args: argparse.Namespace, stop: _SignalStop) -> int:
     _check_preview_path(args.preview)
     if args.merge:
         if args.shard:
@@ -107,9 +134,10 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--workers {args.workers} must be at least 1")
         shard = parse_shard(args.shard) if args.shard else None
         out = args.out or Path(f"rds-{shard[0]}of{shard[1]}.h5" if shard else "rds.h5")
-        summary: Summary = write_dataset(params, out, workers=min(args.workers, params.n),
-                                         shard=shard, force=args.force,
-                                         progress=sys.stderr.isatty())
+        with stop.polling():
+            summary: Summary = write_dataset(
+                params, out, workers=min(args.workers, params.n), shard=shard,
+                force=args.force, progress=sys.stderr.isatty(), stop_signal=stop.pending)
         print(summary.line())
     if args.preview:
         write_preview(out, args.preview)
@@ -119,28 +147,22 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = None
-    if in_main_thread:
-        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    stop = _SignalStop()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return run(build_parser().parse_args(argv))
+        return run(build_parser().parse_args(argv), stop)
     except UsageError as err:
         print(f"rdsgen: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("rdsgen: interrupted; unfinished output was removed", file=sys.stderr)
-        return 130
-    except _Terminated:
-        print("rdsgen: terminated; unfinished output was removed", file=sys.stderr)
-        return 143
+    except Stopped as stop:
+        how = "interrupted" if stop.signum == signal.SIGINT else "terminated"
+        print(f"rdsgen: {how}; unfinished output was removed", file=sys.stderr)
+        return 128 + stop.signum
     finally:
-        if in_main_thread:
-            signal.signal(signal.SIGTERM, previous)
-
-
-def _raise_terminated(signum: int, frame: object) -> None:
-    raise _Terminated
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":

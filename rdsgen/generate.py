@@ -10,7 +10,7 @@ from __future__ import annotations
 import multiprocessing
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +34,14 @@ class Summary:
         rate = self.frames / self.seconds if self.seconds > 0 else float("inf")
         return (f"wrote {self.path}: {self.frames} frames in {self.seconds:.1f} s, "
                 f"{rate:.1f} frames/s, {self.bytes} bytes ({self.bytes / 2**20:.1f} MiB)")
+
+
+class Stopped(BaseException):
+    """A signal (SIGINT or SIGTERM) asked the run to stop; the temporary file is removed."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
 
 
 _worker_params: RDSParams | None = None
@@ -69,8 +77,15 @@ def _frames(params: RDSParams, indices: range, workers: int
 
 def write_dataset(params: RDSParams, out: str | Path, *, workers: int = 1,
                   shard: tuple[int, int] | None = None, force: bool = False,
-                  progress: bool = False) -> Summary:
-    """Render the frames of `shard` (all frames if None) into `out`, atomically."""
+                  progress: bool = False,
+                  stop_signal: Callable[[], int | None] = lambda: None) -> Summary:
+    """Render the frames of `shard` (all frames if None) into `out`, atomically.
+
+    `stop_signal` is polled after every frame: a signal number it returns ends the run with
+    Stopped. A signal handler that raises can lose its exception when the signal lands in a
+    weakref callback or a finalizer (Python then only prints it), so the poll is what makes
+    Ctrl-C reliable.
+    """
     start = time.perf_counter()
     indices = shard_range(params.n, shard)
     with DatasetWriter(out, params, shard=shard, force=force) as writer:
@@ -79,5 +94,7 @@ def write_dataset(params: RDSParams, out: str | Path, *, workers: int = 1,
             for index, seed, chunks in _frames(params, indices, workers):
                 writer.write(index, chunks, seed)
                 bar.update()
+                if (signum := stop_signal()) is not None:
+                    raise Stopped(signum)
         size = writer.commit()
     return Summary(Path(out), len(indices), time.perf_counter() - start, size)
