@@ -301,12 +301,18 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
     tasks = plan(config)
     isolate = config.device == "cpu" if config.isolate is None else config.isolate
     document = {"machine": machine_info(config.device, config.threads), "command": config.command,
-                "config": asdict(config), "peaks": [], "rows": []}
-    done = {}
+                "commands": [config.command], "config": asdict(config), "peaks": [], "rows": []}
+    done, kept = {}, []
     if config.resume and config.json and Path(config.json).is_file():
         old = json.loads(Path(config.json).read_text())
         done = {_row_key(r): r for r in old.get("rows", []) if not r.get("error")}
         document["peaks"] = old.get("peaks", [])
+        # Rows of earlier commands that this one does not plan stay, so that one file (and
+        # one Markdown table) can be built from several runs.
+        planned = {_task_key(t, config) for t in tasks}
+        kept = [r for r in done.values() if _row_key(r) not in planned]
+        commands = old.get("commands", [old.get("command", "")])
+        document["commands"] = [c for c in commands if c and c != config.command] + [config.command]
     if config.peak and not document["peaks"]:
         args = (config.device, list(config.precisions), config.threads, config.quick)
         peaks = run_isolated(measure_peak, *args) if isolate else measure_peak(*args)
@@ -335,9 +341,23 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
                 _compare(row, index, document["rows"], folder)
             document["rows"].append(row)
             if config.json:
-                write_document(document, config.json)
+                write_document(_with_kept(document, kept), config.json)
             report(row)
-    return document
+    return _with_kept(document, kept)
+
+
+def _task_key(task: tuple[BenchSize, BenchCase, str], config: BenchConfig) -> tuple:
+    size, case, precision = task
+    device = "cpu" if case.name == "sgbm" else config.device
+    return (case.label, size.label, precision, device, config.threads)
+
+
+def _with_kept(document: dict[str, Any], kept: list[dict[str, Any]]) -> dict[str, Any]:
+    """``document`` with the kept rows of earlier runs, all rows grouped by size in the order
+    the sizes first appear."""
+    rows = kept + document["rows"]
+    order = {size: i for i, size in reversed(list(enumerate(r["size"] for r in rows)))}
+    return {**document, "rows": sorted(rows, key=lambda r: order[r["size"]])}
 
 
 def _compare(row: dict[str, Any], index: int, rows: list[dict[str, Any]], folder: str) -> None:

@@ -200,8 +200,10 @@ def markdown_section(document: dict[str, Any]) -> str:
         BEGIN,
         f"Measured on: {_machine_line(document)}.",
         "",
-        f"Command: `{document.get('command') or 'dicc bench'}` ({config.get('repeats')} runs "
-        f"after {config.get('warmup')} warm-up, median).",
+        f"Commands ({config.get('repeats')} runs after {config.get('warmup')} warm-up, median; "
+        "rows of earlier commands kept by `--resume`):",
+        "",
+        *(f"    {c}" for c in document.get("commands") or [document.get("command", "")]),
         "",
         rows_table(document, markdown=True),
     ]

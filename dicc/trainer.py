@@ -17,6 +17,7 @@ import math
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -155,13 +156,19 @@ def autocast(device: torch.device, precision: str):
 # ---------------------------------------------------------------------------- evaluation
 
 
+class EvaluationCancelled(Exception):
+    """A stop signal arrived while the validation split was being scored."""
+
+
 @torch.no_grad()
 def evaluate(
-    model: nn.Module, dataset, frames: int, device: torch.device, precision: str = "fp32"
+    model: nn.Module, dataset, frames: int, device: torch.device, precision: str = "fp32",
+    cancelled: Callable[[], bool] = lambda: False,
 ) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
     """Pooled metrics (see ``dicc.evaluation.metrics``) over the first `frames` frames of
     `dataset` (0: all), one full frame at a time, and images of the first frame for display:
     ``left`` (3, H, W), ``disparity``, ``error`` (0 to 4 px), ``entropy``, each (H, W) in [0, 1].
+    ``cancelled`` is asked before each frame; EvaluationCancelled when it says yes.
     """
     was_training = model.training
     model.eval()
@@ -169,6 +176,8 @@ def evaluate(
     images: dict[str, torch.Tensor] = {}
     try:
         for index in range(min(frames or len(dataset), len(dataset))):
+            if cancelled():
+                raise EvaluationCancelled
             sample = dataset[index]
             left = sample["left"][None].to(device)
             right = sample["right"][None].to(device)
@@ -342,8 +351,15 @@ class _Run:
         if self.val_set is None:
             return
         if self.ctx.is_main:
-            metrics, images = evaluate(self.model, self.val_set, self.cfg.eval_frames,
-                                       self.ctx.device, self.cfg.precision)
+            try:
+                metrics, images = evaluate(self.model, self.val_set, self.cfg.eval_frames,
+                                           self.ctx.device, self.cfg.precision,
+                                           cancelled=lambda: self.stop.signal is not None)
+            except EvaluationCancelled:
+                # A whole validation pass can take minutes; the signal means "save and stop".
+                self.log.note(f"step {self.step}: validation skipped, a stop was requested")
+                self.ctx.barrier()
+                return
             self.metrics = metrics
             self.log.record(self.step, "val", {**metrics, "train_s": self._train_seconds()})
             self.log.images(self.step, images)

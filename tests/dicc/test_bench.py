@@ -158,6 +158,14 @@ def test_cli_runs_isolated_and_writes_json_and_markdown(tmp_path, capsys):
     # --resume keeps the row it already has instead of measuring again.
     assert main([*argv, "--resume"]) == 0
     assert json.loads(out.read_text())["rows"] == [row]
+    # A resumed command with another size adds its rows and keeps the earlier ones.
+    other = ["bench", "--quick", "--models", "sgbm", "--sizes", "32x64:8", "--threads", "1",
+             "--json", str(out), "--markdown", str(md), "--resume"]
+    assert main(other) == 0
+    document = json.loads(out.read_text())
+    assert [r["size"] for r in document["rows"]] == [TINY, "32x64:8"]
+    assert document["rows"][0] == row and len(document["commands"]) == 2
+    assert "32x64:8" in md.read_text() and TINY in md.read_text()
 
 
 @pytest.mark.parametrize(

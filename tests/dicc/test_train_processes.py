@@ -105,6 +105,21 @@ def test_sigterm_mid_run_stops_after_the_step_and_saves(tmp_path, rds_file, monk
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers are put back
 
 
+def test_a_signal_during_validation_skips_the_rest_of_it_and_saves(tmp_path, rds_file,
+                                                                  monkeypatch):
+    real = trainer._display
+
+    def terminate_after_the_first_frame(*args, **kwargs):
+        signal.raise_signal(signal.SIGTERM)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer, "_display", terminate_after_the_first_frame)
+    result = train(_tiny(tmp_path, rds_file, steps=2, eval_frames=0))  # 2 validation frames
+    assert result.step == 2 and result.signal == signal.SIGTERM
+    assert [e for e in read_log(tmp_path / "run" / "metrics.jsonl") if e["kind"] == "val"] == []
+    assert checkpoint.read_sidecar(tmp_path / "run" / "last")["step"] == 2
+
+
 def test_resumed_log_drops_entries_past_the_checkpoint(tmp_path):
     folder = tmp_path / "run"
     folder.mkdir()
