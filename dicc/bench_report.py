@@ -195,13 +195,12 @@ def text_report(document: dict[str, Any]) -> str:
 
 def markdown_section(document: dict[str, Any]) -> str:
     """The marked Markdown section (markers included)."""
-    config = document.get("config", {})
     parts = [
         BEGIN,
         f"Measured on: {_machine_line(document)}.",
         "",
-        f"Commands ({config.get('repeats')} runs after {config.get('warmup')} warm-up, median; "
-        "rows of earlier commands kept by `--resume`):",
+        "Commands (each row is the median of its command's `--repeats` timed runs after "
+        "`--warmup` untimed ones; `--resume` keeps the rows of earlier commands):",
         "",
         *(f"    {c}" for c in document.get("commands") or [document.get("command", "")]),
         "",
