@@ -21,7 +21,12 @@ FRAMES = 4
 # fp16 weights, fp32 inference). The margin absorbs BLAS/thread differences only; a change
 # that breaks a model moves these by far more.
 MEASURED = {
+    ("baseline3d-rds", "rds"): {"epe": 0.875, "bad_3": 4.590},
+    ("dicc-photo", "rds"): {"epe": 4.139, "bad_3": 39.272},
+    ("dicc-photo", "photo"): {"epe": 1.921, "bad_3": 13.912},
     ("dicc-rds", "rds"): {"epe": 0.559, "bad_3": 2.736},
+    ("regression-photo", "rds"): {"epe": 10.275, "bad_3": 86.615},
+    ("regression-photo", "photo"): {"epe": 5.824, "bad_3": 60.751},
     ("regression-rds", "rds"): {"epe": 2.105, "bad_3": 16.478},
 }
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
