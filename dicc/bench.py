@@ -163,9 +163,11 @@ def _learned(case: BenchCase, max_disp: int) -> bool:
             raise UsageError(f"case {case.label!r}: {err}") from None
         return False
     import dicc
+    from dicc.evaluation.models import round_max_disp
     from dicc.layers import count_parameters
 
-    return count_parameters(dicc.build_model(case.name, max_disp=max_disp, **case.options)) > 0
+    model = dicc.build_model(case.name, max_disp=round_max_disp(max_disp), **case.options)
+    return count_parameters(model) > 0
 
 
 def machine_info(device: str, threads: int | None) -> dict[str, Any]:

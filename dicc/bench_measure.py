@@ -119,8 +119,11 @@ def build(task: Task, device: torch.device) -> tuple[Any, int]:
     from dicc.checkpoint import read_sidecar, read_weights
     from dicc.layers import count_parameters
 
+    from dicc.evaluation.models import round_max_disp
+
     torch.manual_seed(0)
-    model = dicc.build_model(task.name, max_disp=task.max_disp, **task.options)
+    # As in ``dicc eval``: D = 64 searches 66 px, the next multiple of the 1/3 grid.
+    model = dicc.build_model(task.name, max_disp=round_max_disp(task.max_disp), **task.options)
     if task.checkpoint and read_sidecar(task.checkpoint)["model"] == task.name:
         model.load_state_dict(read_weights(task.checkpoint))
     return model.to(device).eval(), count_parameters(model)
@@ -185,6 +188,7 @@ def measure(task: Task) -> dict[str, Any]:
         "latency_ms": 1e3 * latency, "latency_min_ms": 1e3 * min(seconds), "fps": 1 / latency,
         "peak_mib": peak, "baseline_mib": baseline if device.type == "cpu" else None,
         "params": params, "compile_s": compile_s, "device": str(device),
+        "searched_disp": getattr(getattr(model, "config", None), "max_disp", task.max_disp),
     }
     if probe and probe.seconds:
         row["matching_ms"] = 1e3 * statistics.median(probe.seconds)

@@ -180,3 +180,11 @@ def test_cli_runs_isolated_and_writes_json_and_markdown(tmp_path, capsys):
 def test_usage_errors_exit_2(argv, message, capsys):
     assert main(["bench", "--no-peak", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_disparity_off_the_one_third_grid_is_rounded_up_as_in_eval(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--models", "dicc", "--sizes", "48x96:10", "--in-process",
+                 "--no-peak", "--no-flops", "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert not row.get("error") and row["searched_disp"] == 12 and row["max_disp"] == 10
