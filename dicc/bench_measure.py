@@ -117,9 +117,8 @@ def build(task: Task, device: torch.device) -> tuple[Any, int]:
         return SGBM(SGBMConfig(max_disp=task.max_disp, **task.options)), 0
     import dicc
     from dicc.checkpoint import read_sidecar, read_weights
-    from dicc.layers import count_parameters
-
     from dicc.evaluation.models import round_max_disp
+    from dicc.layers import count_parameters
 
     torch.manual_seed(0)
     # As in ``dicc eval``: D = 64 searches 66 px, the next multiple of the 1/3 grid.
