@@ -33,14 +33,15 @@ def test_untrained_learnable_models_are_refused_unless_allowed():
     assert loaded.name == "dicc-norefine" and loaded.source == "registry"
 
 
-def test_unknown_names_and_unshipped_pretrained_weights_are_usage_errors():
+def test_unknown_names_and_unshipped_pretrained_weights_are_usage_errors(unshipped):
     with pytest.raises(UsageError, match="unknown model 'sgmb'.*sgbm"):
         resolve_model("sgmb")
-    unshipped = [name for name in PRETRAINED if name not in available_pretrained()]
-    assert unshipped, "every planned checkpoint is shipped: this check needs another name"
-    for name in unshipped:
-        with pytest.raises(UsageError, match=f"'{name}' is not shipped yet: train one with"):
-            resolve_model(name)
+    assert unshipped in PRETRAINED and unshipped not in available_pretrained()
+    with pytest.raises(UsageError, match=f"'{unshipped}' is not shipped yet: train one with"):
+        resolve_model(unshipped)
+    for name in PRETRAINED:  # every real planned name is shipped and loads
+        if name != unshipped:
+            assert resolve_model(name).source == "pretrained"
     with pytest.raises(UsageError, match="no checkpoint at runs/none"):
         resolve_model("runs/none")
 

@@ -42,19 +42,20 @@ def _tiny_checkpoint(folder: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report(tmp_path_factory, unshipped_in_module):
     """A quick report: SSD, SGBM, a fresh tiny DICC trained on nothing (its sidecar says
-    RDS, so it sets the test statistics), and dicc-photo, which is not shipped."""
+    RDS, so it sets the test statistics), and and a planned checkpoint that is not shipped."""
     root = tmp_path_factory.mktemp("report")
     checkpoint = _tiny_checkpoint(root)
     out = root / "out"
     argv = ["report", "--quick", "--out", str(out), "--cache", str(root / "cache"),
-            "--models", "ssd", "sgbm", str(checkpoint), "dicc-photo",
+            "--models", "ssd", "sgbm", str(checkpoint), unshipped_in_module,
             "--frames", "1", "--sweep-frames", "1", "--sweep-points", "2", "--real-scale", "8",
             # One thread: on a shared 2-core machine a second one mostly waits.
             "--threads", "1"]
     assert main(argv) == 0
-    return {"out": out, "checkpoint": str(checkpoint), "cache": root / "cache",
+    return {"unshipped": unshipped_in_module, "out": out, "checkpoint": str(checkpoint),
+            "cache": root / "cache",
             "json": json.loads((out / "report.json").read_text())}
 
 
@@ -71,7 +72,7 @@ def test_quick_report_writes_html_and_markdown_with_all_five_sections(report):
     for text in (page, markdown):
         # The paper's RDS rows, the unshipped model with how to get it, and how long it took.
         assert "1.02" in text and "51.21" in text and "98.26" in text
-        assert "dicc-photo" in text and "not available" in text and "dicc train" in text
+        assert report["unshipped"] in text and "not available" in text and "dicc train" in text
         assert "Made in" in text and "Quick mode" in text
     links = re.findall(r"\]\((report_files/[^)]+\.png)\)", markdown)
     for link in links:
@@ -124,7 +125,7 @@ def test_models_search_each_domains_range_and_the_checkpoint_sets_the_test_data(
     assert _score(report, tiny, "range")["run_max_disp"] == 18  # 12 * 1.5, beyond training
     assert _score(report, "sgbm", "motorcycle")["run_max_disp"] == 27  # 216 / 8
     models = {m["spec"]: m for m in scores["models"]}
-    assert models["dicc-photo"]["missing"] and models[tiny]["trained_on"] == "rds"
+    assert models[report["unshipped"]]["missing"] and models[tiny]["trained_on"] == "rds"
 
 
 def test_resume_reuses_stored_evaluations_and_a_model_that_cannot_run_is_noted(tmp_path):
