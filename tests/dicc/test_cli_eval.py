@@ -43,11 +43,10 @@ def test_ssd_on_rds_with_submission_and_figures(rds_file, tmp_path, capsys):
         (["--model", "nope", "--data", "motorcycle"], "unknown model 'nope'"),
         (["--model", "ssd", "--data", "kitty"], "unknown dataset spec 'kitty'"),
         (["--model", "dicc", "--data", "motorcycle"], "has learnable weights"),
-        (["--model", "dicc-kitti2015", "--data", "motorcycle"], "is not shipped yet"),
         (["--model", "ssd", "--data", "motorcycle", "--limit", "-1"], "--limit must be >= 0"),
     ],
 )
-def test_usage_errors_are_one_line_and_exit_2(argv, message, capsys, unshipped):
+def test_usage_errors_are_one_line_and_exit_2(argv, message, capsys):
     assert main(["eval", *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("dicc eval: error: ") and message in err and err.count("\n") == 1

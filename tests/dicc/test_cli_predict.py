@@ -59,15 +59,15 @@ def test_a_glob_without_out_dir_writes_into_predictions(scene, tmp_path, monkeyp
     assert sorted(p.name for p in (tmp_path / "predictions").rglob("*.png")) == ["im0.png"] * 2
 
 
-def test_refusals_are_one_line_and_exit_2(scene, tmp_path, capsys, unshipped):
+def test_refusals_are_one_line_and_exit_2(scene, tmp_path, capsys):
     left = str(scene / "ok" / "im0.png")
     small = tmp_path / "small.png"
     Image.fromarray(np.zeros((60, 200, 3), np.uint8)).save(small)
     broken = tmp_path / "broken.png"
     broken.write_bytes(b"\x89PNG\r\n\x1a\n truncated")
     cases = [
-        ([left, str(scene / "ok" / "im1.png"), "--model", unshipped],
-         f"'{unshipped}' is not shipped yet"),
+        ([left, str(scene / "ok" / "im1.png"), "--model", "dicc-kitti"],
+         "unknown model 'dicc-kitti'"),
         ([left, str(small), "--model", "sgbm"], "is 200x120 but"),
         ([left, str(broken), "--model", "sgbm"], "broken.png: corrupt or truncated image"),
         ([left, str(scene / "ok" / "im1.png"), "--model", "sgbm", "--entropy"], "no entropy"),
