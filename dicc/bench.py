@@ -329,7 +329,7 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
             row = {"case": case.label, "name": case.name, "options": case.options,
                    "compile": case.compile, "size": size.label, "height": size.height,
                    "width": size.width, "max_disp": size.max_disp, "precision": precision,
-                   "device": "cpu" if case.name == "sgbm" else config.device,
+                   "device": _device(case, config),
                    "threads": config.threads}
             if _row_key(row) in done:
                 row = done[_row_key(row)]
@@ -348,10 +348,14 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
     return _with_kept(document, kept)
 
 
+def _device(case: BenchCase, config: BenchConfig) -> str:
+    return "cpu" if case.name == "sgbm" else config.device  # OpenCV runs on the CPU only
+
+
 def _task_key(task: tuple[BenchSize, BenchCase, str], config: BenchConfig) -> tuple:
+    """The ``_row_key`` of the row that ``task`` will make."""
     size, case, precision = task
-    device = "cpu" if case.name == "sgbm" else config.device
-    return (case.label, size.label, precision, device, config.threads)
+    return (case.label, size.label, precision, _device(case, config), config.threads)
 
 
 def _with_kept(document: dict[str, Any], kept: list[dict[str, Any]]) -> dict[str, Any]:

@@ -72,6 +72,7 @@ def motorcycle_crop() -> tuple[np.ndarray, np.ndarray]:
     rows, cols = slice(150, 330), slice(300, 600)
     return np.ascontiguousarray(left[rows, cols]), np.ascontiguousarray(right[rows, cols])
 
+
 # A checkpoint the project could plan but does not ship: every real planned name is shipped,
 # so the "not shipped yet" paths are tested with this one.
 UNSHIPPED = "dicc-kitti2015"

@@ -44,7 +44,7 @@ def _tiny_checkpoint(folder: Path) -> Path:
 @pytest.fixture(scope="module")
 def report(tmp_path_factory, unshipped_in_module):
     """A quick report: SSD, SGBM, a fresh tiny DICC trained on nothing (its sidecar says
-    RDS, so it sets the test statistics), and and a planned checkpoint that is not shipped."""
+    RDS, so it sets the test statistics), and a planned checkpoint that is not shipped."""
     root = tmp_path_factory.mktemp("report")
     checkpoint = _tiny_checkpoint(root)
     out = root / "out"
