@@ -4,8 +4,8 @@
     python benchmarks/bench_models.py --quick               # smoke run
     python benchmarks/bench_models.py --json out/bench.json --markdown docs/benchmarks.md
 
-All options: `dicc bench --help`. The measuring code lives in the package (dicc.bench,
-dicc.bench_measure, dicc.bench_report) so that the installed command has it too.
+All options: `dicc bench --help`. The measuring code lives in the package (dicc.bench.run,
+dicc.bench.measure, dicc.bench.report) so that the installed command has it too.
 """
 
 from __future__ import annotations

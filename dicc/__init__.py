@@ -15,10 +15,10 @@ import importlib
 __version__ = "0.1.0"
 
 _LAZY = {
-    "build_model": "dicc.registry",
-    "list_models": "dicc.registry",
-    "load_checkpoint": "dicc.checkpoint",
-    "load_pretrained": "dicc.checkpoint",
+    "build_model": "dicc.models.registry",
+    "list_models": "dicc.models.registry",
+    "load_checkpoint": "dicc.hub.checkpoint",
+    "load_pretrained": "dicc.hub.checkpoint",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -27,14 +27,15 @@ import numpy as np
 from PIL import Image
 
 from dicc.datasets.errors import DatasetError
-from dicc.datasets.io import atomic_write_bytes
+from dicc.datasets.io import atomic_write_bytes, write_pfm
 from dicc.datasets.pairs import IMAGE_SUFFIXES, LAYOUT, PairsDataset, find_pairs, partner
 from dicc.datasets.sample import Sample
+from dicc.devices import pick_device
 from dicc.errors import UsageError
 from dicc.evaluation import pair_checks, visualize
 from dicc.evaluation.metrics import to_numpy
-from dicc.evaluation.models import resolve_model
 from dicc.evaluation.runner import infer, open_dataset
+from dicc.hub.resolve import resolve_model
 
 DEFAULT_MODEL = "dicc-rds"
 DEFAULT_PICTURE = "disp.png"
@@ -230,8 +231,6 @@ def _npy_bytes(disp: np.ndarray) -> bytes:
 
 def write_outputs(outputs: Outputs, disp: np.ndarray, entropy, max_entropy: float | None) -> None:
     """Write the files of one prediction, each atomically."""
-    from dicc.datasets.io import write_pfm
-
     atomic_write_bytes(outputs.picture, visualize.disparity_png(disp))
     if outputs.pfm is not None:
         write_pfm(outputs.pfm, disp)
@@ -246,8 +245,6 @@ def write_outputs(outputs: Outputs, disp: np.ndarray, entropy, max_entropy: floa
 
 def predict(config: PredictConfig) -> Iterator[Prediction]:
     """Predict every pair of ``config``, writing its files; yields one record per pair."""
-    from dicc.distributed import pick_device
-
     if config.limit < 0:
         raise UsageError(f"--limit must be >= 0 (0: every pair), got {config.limit}")
     loaders = collect(config)

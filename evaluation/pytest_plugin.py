@@ -66,13 +66,15 @@ def stereo_case(request: pytest.FixtureRequest) -> StereoCase:
     """The model of this parametrisation, built once per session and put in eval mode."""
     key = request.param
     if key in PROJECT_MODELS:
+        # Imported here, not at the top: pytest loads this plugin in every session of every
+        # project that installs dicc-stereo, and only a run that uses it should pay for torch.
         import torch
 
-        import dicc
+        from dicc.models.registry import build_model
 
         name, options, violates = PROJECT_MODELS[key]
         torch.manual_seed(0)
-        return StereoCase(key, dicc.build_model(name, **options).eval(), violates)
+        return StereoCase(key, build_model(name, **options).eval(), violates)
     model = load_factory(key)()
     if not callable(getattr(model, "eval", None)):
         raise pytest.UsageError(

@@ -26,15 +26,20 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
+from dicc import __version__
 from dicc.datasets import DatasetError, get_dataset, parse_dataset_spec, write_kitti_png
 from dicc.datasets.base import StereoDataset
 from dicc.datasets.io import atomic_write_bytes
 from dicc.datasets.sample import Sample
+from dicc.devices import pick_device, synchronize
 from dicc.errors import UsageError
 from dicc.evaluation import visualize
 from dicc.evaluation.metrics import KEYS, PooledMetrics, mean_per_image, to_numpy
-from dicc.evaluation.models import LoadedModel, resolve_model, round_max_disp
+from dicc.files import write_json
+from dicc.hub.resolve import LoadedModel, resolve_model
+from dicc.models.stereo import round_max_disp
 
 FORMAT = "dicc-eval/1"
 REGIONS = ("all", "noc", "fg", "bg")
@@ -172,24 +177,19 @@ def _rusage_peak() -> int | None:
     return int(peak if sys.platform == "darwin" else peak * 1024)  # bytes on macOS, KiB else
 
 
-def _synchronize(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
 def infer(loaded: LoadedModel, sample: Sample) -> tuple[dict[str, torch.Tensor], float]:
     """Run the model on one sample: (outputs, seconds). Bad images become UsageErrors that
     name the file."""
     left = sample["left"][None].to(loaded.device)
     right = sample["right"][None].to(loaded.device)
-    _synchronize(loaded.device)
+    synchronize(loaded.device)
     start = time.perf_counter()
     try:
         with torch.inference_mode():
             outputs = loaded.model(left, right)
     except ValueError as err:  # the models' own input checks, written for users
         raise UsageError(f"{sample['meta']['path']}: {err}") from None
-    _synchronize(loaded.device)
+    synchronize(loaded.device)
     return outputs, time.perf_counter() - start
 
 
@@ -247,8 +247,6 @@ def evaluate(
     rows: list[dict[str, Any]] = []
     frames = range(count)
     if progress:
-        from tqdm import tqdm
-
         frames = tqdm(frames, desc=f"eval {loaded.spec}", unit="frame", disable=None)
     for index in frames:
         sample = first if index == 0 else dataset[index]
@@ -306,10 +304,8 @@ def _score(
 
 def environment(device: torch.device) -> dict[str, Any]:
     """Versions and machine facts that a result depends on."""
-    import dicc
-
     facts = {
-        "dicc_version": dicc.__version__,
+        "dicc_version": __version__,
         "torch_version": torch.__version__,
         "python": platform.python_version(),
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -323,9 +319,6 @@ def environment(device: torch.device) -> dict[str, Any]:
 
 def run_eval(config: EvalConfig, progress: bool = False) -> EvalResult:
     """Resolve the model and dataset of ``config``, evaluate, write what it asks for."""
-    from dicc.checkpoint import write_json
-    from dicc.distributed import pick_device
-
     config.validate()
     dataset = open_dataset(config.data, config.split, config.max_disp)
     device = pick_device(config.device)

@@ -70,8 +70,8 @@ def command_line(config) -> str:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from dicc.bench import PRESETS, QUICK_SIZES, BenchConfig, run_bench
-    from dicc.bench_report import text_report, update_markdown
+    from dicc.bench.report import text_report, update_markdown
+    from dicc.bench.run import PRESETS, QUICK_SIZES, BenchConfig, run_bench
 
     if args.list:
         for label, (name, options) in PRESETS.items():

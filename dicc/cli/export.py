@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dicc.export import DEFAULT_OPSET, ExportConfig, ExportMismatch, export_onnx
+    from dicc.hub.export import DEFAULT_OPSET, ExportConfig, ExportMismatch, export_onnx
 
     config = ExportConfig(
         model=args.model, out=args.out, height=args.size[0], width=args.size[1],

@@ -41,8 +41,8 @@ class ParamRow:
 
 def parameter_rows(config: InfoConfig) -> list[ParamRow]:
     """One ``total`` row per model, then one row per direct submodule (its parts)."""
-    from dicc.layers import count_parameters
-    from dicc.registry import build_model, list_models
+    from dicc.models.layers import count_parameters
+    from dicc.models.registry import build_model, list_models
 
     rows = []
     for name in config.models or list_models():

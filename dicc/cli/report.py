@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dicc.evaluation.report import ReportConfig, run_report
+    from dicc.evaluation.report.run import ReportConfig, run_report
 
     config = ReportConfig.preset(
         args.quick, out=args.out, models=tuple(args.models or ()), data=tuple(args.data),

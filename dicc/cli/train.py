@@ -7,7 +7,7 @@
     torchrun --nproc_per_node 2 -m dicc train ...     # data-parallel, rank 0 writes
 
 Settings, lowest precedence first: defaults, --config FILE, the flags below, --set KEY=VALUE
-(any field of dicc.train_config.TrainConfig). With --resume the run's own config.toml is the
+(any field of dicc.train.config.TrainConfig). With --resume the run's own config.toml is the
 base instead of --config.
 """
 
@@ -16,9 +16,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dicc.devices import PRECISIONS
 from dicc.errors import UsageError
-from dicc.train_config import (
-    PRECISIONS,
+from dicc.train.config import (
     SCHEDULES,
     TrainConfig,
     apply,
@@ -100,7 +100,7 @@ def resolve(args: argparse.Namespace) -> TrainConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dicc.trainer import TrainingDiverged, train
+    from dicc.train.loop import TrainingDiverged, train
 
     cfg = resolve(args)
     try:

@@ -82,7 +82,7 @@ UNSHIPPED_COMMAND = ("dicc train --model dicc --data kitti2015:/data/kitti --ini
 
 def plan_unshipped(monkeypatch: pytest.MonkeyPatch) -> str:
     """Register UNSHIPPED as a planned pretrained name for the test; returns it."""
-    from dicc.evaluation.models import PRETRAINED
+    from dicc.hub.resolve import PRETRAINED
 
     monkeypatch.setitem(PRETRAINED, UNSHIPPED, UNSHIPPED_COMMAND)
     return UNSHIPPED

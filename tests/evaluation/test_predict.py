@@ -10,10 +10,10 @@ import torch
 from PIL import Image
 
 import dicc
-from dicc.checkpoint import save_checkpoint
 from dicc.datasets import DatasetError, read_pfm
 from dicc.errors import UsageError
 from dicc.evaluation.predict import PredictConfig, files_to_pairs, plan_outputs, predict
+from dicc.hub.checkpoint import save_checkpoint
 
 
 def _touch(path: Path) -> Path:

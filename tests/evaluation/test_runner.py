@@ -13,7 +13,6 @@ from dicc.datasets import DatasetError, read_kitti_png
 from dicc.datasets.base import StereoDataset
 from dicc.errors import UsageError
 from dicc.evaluation import metrics
-from dicc.evaluation.models import LoadedModel, resolve_model
 from dicc.evaluation.runner import (
     EvalConfig,
     evaluate,
@@ -23,6 +22,7 @@ from dicc.evaluation.runner import (
     open_dataset,
     run_eval,
 )
+from dicc.hub.resolve import LoadedModel, resolve_model
 
 
 class Oracle:

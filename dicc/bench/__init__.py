@@ -1,0 +1,1 @@
+"""Speed and memory measurement (``dicc bench``) and its tables."""

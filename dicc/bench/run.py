@@ -1,0 +1,374 @@
+"""``dicc bench``: every model side by side, in one run, on the same inputs.
+
+A *case* is a model with options: a preset label (:data:`PRESETS`) or a registry name,
+optionally followed by ``:option=value,...`` (``dicc:chunk_size=16``, ``dicc:compile=default``,
+``dicc-plain:precision=fp32``; ``compile`` (torch.compile's mode) and ``precision`` (measure
+this case only in these precisions, ``+``-separated) are not model options). A *size* is
+``HxW:D``, pixels and max disparity. Every (size, case, precision) is measured in a fresh
+process on the CPU (dicc.bench.measure), so that each peak RSS is that measurement's own; on
+a GPU, in this process with CUDA's own peak counter. The inputs are one random-dot
+stereogram per size (rdsgen, seed 0, disparities up to 3/4 of D), shared by all cases. Each
+row is compared with its *plain reference*, the same model with ``matching_impl=plain`` in
+fp32 (same matching mode, eager): speed-up and the largest disparity difference.
+
+Row keys (JSON): case, name, options, compile, size, height, width, max_disp, precision,
+device, threads, latency_ms (median), latency_min_ms, fps, peak_mib (RSS high-water or CUDA max
+allocated), baseline_mib (RSS before the first forward: interpreter, torch, model and
+inputs; the table's "fwd MiB" is peak minus baseline), params, gflops (one forward),
+matching_ms, matching_gflops (``matching_cost`` alone), compile_s (first compiled call),
+reference, speedup_vs_reference, max_disp_diff_px, error.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import multiprocessing
+import os
+import platform
+import re
+import tempfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from dicc import __version__
+from dicc.bench.measure import Task, measure, measure_peak, save_pair
+from dicc.devices import PRECISIONS, pick_device
+from dicc.errors import UsageError
+from dicc.files import write_json
+from dicc.hub.checkpoint import read_sidecar
+from dicc.models.layers import count_parameters
+from dicc.models.registry import build_model, list_models, runs_on
+from dicc.models.stereo import round_max_disp
+from rdsgen import RDSParams, generate_frame
+
+# label -> (registry name, options). Chunked matching is the memory-bounded default mode;
+# ``-parallel`` puts all shifts in one batch as the paper ran it.
+PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
+    "dicc": ("dicc", {"matching_mode": "chunked"}),
+    "dicc-parallel": ("dicc", {"matching_mode": "parallel"}),
+    "dicc-split": ("dicc", {"matching_impl": "split", "matching_mode": "chunked"}),
+    "dicc-plain": ("dicc", {"matching_impl": "plain", "matching_mode": "chunked"}),
+    "dicc-plain-parallel": ("dicc", {"matching_impl": "plain", "matching_mode": "parallel"}),
+    "dicc-norefine": ("dicc-norefine", {"matching_mode": "chunked"}),
+    "dicc-refine": ("dicc-refine", {"matching_mode": "chunked"}),
+    "dicc-warp": ("dicc-warp", {"matching_mode": "chunked"}),
+    "baseline3d": ("baseline3d", {}),
+    "regression": ("regression", {}),
+    "ssd": ("ssd", {"matching_mode": "chunked"}),
+    "sgbm": ("sgbm", {}),
+}
+DEFAULT_SIZES = ("384x1280:192", "540x960:192", "256x512:64")
+QUICK_SIZES = ("96x192:24",)
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune")
+
+
+@dataclass(frozen=True)
+class BenchSize:
+    """Input height x width in pixels and max disparity D in pixels."""
+
+    height: int
+    width: int
+    max_disp: int
+
+    @property
+    def label(self) -> str:
+        return f"{self.height}x{self.width}:{self.max_disp}"
+
+
+@dataclass(frozen=True)
+class BenchCase:
+    """A model to measure: ``label`` as given, registry (or ``sgbm``) ``name``, its options,
+    the torch.compile mode ("" = eager) and the precisions it is limited to (() = all)."""
+
+    label: str
+    name: str
+    options: dict[str, Any] = field(default_factory=dict)
+    compile: str = ""
+    precisions: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Everything ``dicc bench`` does; the CLI fills it, :func:`run_bench` follows it."""
+
+    cases: tuple[str, ...] = tuple(PRESETS)
+    sizes: tuple[str, ...] = DEFAULT_SIZES
+    precisions: tuple[str, ...] = ("fp32",)
+    repeats: int = 5
+    warmup: int = 1
+    threads: int | None = None
+    device: str = "cpu"
+    isolate: bool | None = None  # None: a fresh process per measurement on the CPU only
+    flops: bool = True
+    peak: bool = True
+    quick: bool = False
+    checkpoint: str = ""
+    json: str = ""
+    markdown: str = ""
+    resume: bool = False
+    command: str = ""
+
+
+def parse_size(text: str) -> BenchSize:
+    """``HxW:D`` (or ``HxW/D``) -> BenchSize; UsageError naming the format otherwise."""
+    match = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*[:/]\s*(?:D\s*=\s*)?(\d+)\s*", text)
+    if not match:
+        raise UsageError(f"size {text!r} is not HxW:D: write e.g. 384x1280:192")
+    height, width, max_disp = (int(g) for g in match.groups())
+    if min(height, width, max_disp) <= 0:
+        raise UsageError(f"size {text!r} has a zero side or disparity: use positive numbers")
+    return BenchSize(height, width, max_disp)
+
+
+def _value(text: str) -> Any:
+    for convert in (int, float):
+        try:
+            return convert(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(text.lower(), text)
+
+
+def parse_case(text: str) -> BenchCase:
+    """``LABEL[:opt=value,...]`` -> BenchCase; LABEL is a preset or a registry name."""
+    label, _, rest = text.partition(":")
+    if label in PRESETS:
+        name, options = PRESETS[label][0], dict(PRESETS[label][1])
+    elif label in list_models():
+        name, options = label, {}
+    else:
+        known = ", ".join([*PRESETS, *(m for m in list_models() if m not in PRESETS)])
+        raise UsageError(f"unknown bench case {label!r}: choose one of {known}")
+    for item in filter(None, rest.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"case {text!r}: options are key=value, e.g. dicc:chunk_size=16")
+        options[key.strip()] = _value(value.strip())
+    compile_mode = str(options.pop("compile", ""))
+    if compile_mode and compile_mode not in COMPILE_MODES:
+        raise UsageError(f"case {text!r}: compile must be one of {', '.join(COMPILE_MODES)}")
+    if compile_mode and runs_on(name, "cuda") == "cpu":
+        raise UsageError(f"case {text!r}: {name} is not a torch network, nothing to compile")
+    precisions = tuple(filter(None, str(options.pop("precision", "")).split("+")))
+    return BenchCase(text, name, options, compile_mode, precisions)
+
+
+def _learned(case: BenchCase, max_disp: int) -> bool:
+    """Whether the case has learnable weights (precision matters), building it to check its
+    options before anything runs."""
+    model = build_model(case.name, max_disp=round_max_disp(max_disp), **case.options)
+    return count_parameters(model) > 0
+
+
+def machine_info(device: str, threads: int | None) -> dict[str, Any]:
+    """What the numbers were measured on."""
+    cpu = platform.processor()
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        cpu = next(line.split(":", 1)[1].strip() for line in lines if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    info = {
+        "cpu": cpu, "cpus": os.cpu_count(), "threads": threads or torch.get_num_threads(),
+        "device": device, "python": platform.python_version(), "torch": torch.__version__,
+        "opencv": cv2.__version__, "dicc": __version__,
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+    if device.startswith("cuda"):
+        info["gpu"] = torch.cuda.get_device_name(torch.device(device))
+        info["cudnn_allow_tf32"] = torch.backends.cudnn.allow_tf32
+    return info
+
+
+def bench_pair(size: BenchSize) -> tuple[np.ndarray, np.ndarray]:
+    """The shared input of ``size``: a random-dot stereogram, uint8 (H, W) left and right."""
+    top = max(1.0, 0.75 * size.max_disp)
+    params = RDSParams(height=size.height, width=size.width, max_disp=top,
+                       min_disp=min(4.0, top / 2), seed=0)
+    frame = generate_frame(params, 0)
+    return frame["left"], frame["right"]
+
+
+def _child(fn: Callable[..., Any], args: tuple, conn: Any) -> None:
+    try:
+        conn.send(fn(*args))
+    except BaseException as err:  # noqa: BLE001 - reported as the row's error
+        conn.send({"error": f"{type(err).__name__}: {err}"})
+    finally:
+        conn.close()
+
+
+def run_isolated(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` in a fresh (spawned) process, so that its RSS high-water is its own.
+    A process that dies (killed for memory, say) gives ``{"error": ...}``."""
+    context = multiprocessing.get_context("spawn")
+    receiver, sender = context.Pipe(duplex=False)
+    process = context.Process(target=_child, args=(fn, args, sender), daemon=True)
+    process.start()
+    sender.close()
+    try:
+        result = receiver.recv()
+    except EOFError:
+        result = None
+    process.join()
+    if result is None:
+        code = process.exitcode
+        why = " (killed: out of memory?)" if code == -9 else ""
+        result = {"error": f"measurement process exited with code {code}{why}"}
+    return result
+
+
+def _row_key(row: dict[str, Any]) -> tuple:
+    return (row["case"], row["size"], row["precision"], row["device"], row["threads"])
+
+
+def plan(config: BenchConfig) -> list[tuple[BenchSize, BenchCase, str]]:
+    """(size, case, precision) of every measurement, references first within a size (so that
+    every other row can be compared with its reference as soon as it is measured)."""
+    sizes = [parse_size(s) for s in config.sizes]
+    cases = [parse_case(c) for c in config.cases]
+    tasks = []
+    for size in sizes:
+        rows = []
+        for case in cases:
+            precisions = case.precisions or config.precisions
+            for precision in precisions:
+                if precision not in PRECISIONS:
+                    raise UsageError(f"precision {precision!r} ({case.label}): choose from "
+                                     f"{', '.join(PRECISIONS)}")
+            if not _learned(case, size.max_disp):
+                precisions = ("fp32",)
+            rows += [(size, case, p) for p in dict.fromkeys(precisions)]
+        # A stable sort: references first, the rest in the order asked for.
+        rows.sort(key=lambda r: not (r[1].options.get("matching_impl") == "plain"
+                                     and r[2] == "fp32" and not r[1].compile))
+        tasks += rows
+    return tasks
+
+
+def _is_reference(row: dict[str, Any]) -> bool:
+    return (row["options"].get("matching_impl") == "plain" and row["precision"] == "fp32"
+            and not row["compile"])
+
+
+def _find_reference(row: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The measured plain reference of a DICC-family ``row``: same model, size and matching
+    mode, plain, fp32, eager; the same chunk size if measured, else any."""
+    if not row["name"].startswith("dicc") or _is_reference(row):
+        return None
+    mode = row["options"].get("matching_mode", "parallel")
+    candidates = [
+        r for r in rows
+        if not r.get("error") and _is_reference(r) and r["name"] == row["name"]
+        and r["size"] == row["size"] and r["options"].get("matching_mode", "parallel") == mode
+    ]
+    chunk = row["options"].get("chunk_size")
+    same_chunk = [r for r in candidates if r["options"].get("chunk_size") == chunk]
+    return (same_chunk or candidates or [None])[0]
+
+
+def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = lambda r: None
+              ) -> dict[str, Any]:
+    """Measure everything ``config`` asks for; return the JSON document (machine, command,
+    config, peaks, rows). ``report(row)`` is called as each row is done; with ``json`` set the
+    document is rewritten after every row (``resume`` skips rows it already holds)."""
+    _check_device(config.device)
+    if config.repeats < 1 or config.warmup < 0:
+        raise UsageError("--repeats must be at least 1 and --warmup at least 0")
+    if config.checkpoint:
+        read_sidecar(config.checkpoint)  # a bad path stops the run here, not in every row
+    tasks = plan(config)
+    isolate = config.device == "cpu" if config.isolate is None else config.isolate
+    document = {"machine": machine_info(config.device, config.threads), "command": config.command,
+                "commands": [config.command], "config": asdict(config), "peaks": [], "rows": []}
+    done, kept = {}, []
+    if config.resume and config.json and Path(config.json).is_file():
+        old = json.loads(Path(config.json).read_text())
+        done = {_row_key(r): r for r in old.get("rows", []) if not r.get("error")}
+        document["peaks"] = old.get("peaks", [])
+        # Rows of earlier commands that this one does not plan stay, so that one file (and
+        # one Markdown table) can be built from several runs.
+        planned = {_task_key(t, config) for t in tasks}
+        kept = [r for r in done.values() if _row_key(r) not in planned]
+        commands = old.get("commands", [old.get("command", "")])
+        document["commands"] = [c for c in commands if c and c != config.command] + [config.command]
+    if config.peak and not document["peaks"]:
+        args = (config.device, list(config.precisions), config.threads, config.quick)
+        peaks = run_isolated(measure_peak, *args) if isolate else measure_peak(*args)
+        document["peaks"] = peaks if isinstance(peaks, list) else [peaks]
+    with tempfile.TemporaryDirectory(prefix="dicc-bench-") as folder:
+        pairs: dict[BenchSize, str] = {}
+        for size, case, precision in tasks:
+            if size not in pairs:
+                pairs[size] = str(Path(folder) / f"pair-{len(pairs)}.npz")
+                save_pair(*bench_pair(size), Path(pairs[size]))
+            index = len(document["rows"])
+            row = {"case": case.label, "name": case.name, "options": case.options,
+                   "compile": case.compile, "size": size.label, "height": size.height,
+                   "width": size.width, "max_disp": size.max_disp, "precision": precision,
+                   "device": _device(case, config),
+                   "threads": config.threads}
+            if _row_key(row) in done:
+                row = done[_row_key(row)]
+            else:
+                task = Task(case.label, case.name, case.options, size.height, size.width,
+                            size.max_disp, precision, row["device"], config.threads,
+                            config.repeats, config.warmup, pairs[size],
+                            str(Path(folder) / f"disp-{index}.npy"), config.checkpoint,
+                            config.flops, isolate, case.compile)
+                row.update(run_isolated(measure, task) if isolate else measure(task))
+                _compare(row, index, document["rows"], folder)
+            document["rows"].append(row)
+            if config.json:
+                write_document(_with_kept(document, kept), config.json)
+            report(row)
+    return _with_kept(document, kept)
+
+
+def _device(case: BenchCase, config: BenchConfig) -> str:
+    return runs_on(case.name, config.device)
+
+
+def _task_key(task: tuple[BenchSize, BenchCase, str], config: BenchConfig) -> tuple:
+    """The ``_row_key`` of the row that ``task`` will make."""
+    size, case, precision = task
+    return (case.label, size.label, precision, _device(case, config), config.threads)
+
+
+def _with_kept(document: dict[str, Any], kept: list[dict[str, Any]]) -> dict[str, Any]:
+    """``document`` with the kept rows of earlier runs, all rows grouped by size in the order
+    the sizes first appear."""
+    rows = kept + document["rows"]
+    order = {size: i for i, size in reversed(list(enumerate(r["size"] for r in rows)))}
+    return {**document, "rows": sorted(rows, key=lambda r: order[r["size"]])}
+
+
+def _compare(row: dict[str, Any], index: int, rows: list[dict[str, Any]], folder: str) -> None:
+    """Speed-up and largest disparity difference of ``row`` against its plain reference."""
+    reference = None if row.get("error") else _find_reference(row, rows)
+    if reference is None:
+        return
+    row["reference"] = reference["case"]
+    row["speedup_vs_reference"] = reference["latency_ms"] / row["latency_ms"]
+    ours = Path(folder) / f"disp-{index}.npy"
+    theirs = Path(folder) / f"disp-{rows.index(reference)}.npy"
+    if ours.is_file() and theirs.is_file():
+        row["max_disp_diff_px"] = float(np.abs(np.load(ours) - np.load(theirs)).max())
+
+
+def _check_device(device: str) -> None:
+    if device == "auto":
+        raise UsageError("--device auto: name the device to measure, cpu or cuda[:N]")
+    pick_device(device)
+
+
+def write_document(document: dict[str, Any], path: str | Path) -> Path:
+    """Atomically write the bench JSON."""
+    return write_json(path, document)

@@ -1,0 +1,53 @@
+"""Where and in which precision a model runs: the one rule for ``--device`` and ``--precision``.
+
+Every tool (train, eval, predict, report, bench) picks its device and its autocast dtype here,
+so that ``auto``, ``cuda`` and ``bf16`` mean the same thing everywhere.
+"""
+
+from __future__ import annotations
+
+import re
+from contextlib import AbstractContextManager, nullcontext
+
+import torch
+
+from dicc.errors import UsageError
+
+PRECISIONS = ("fp32", "bf16", "fp16")
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+_DEVICE = re.compile(r"(auto|cpu|cuda(:\d+)?)")
+
+
+def pick_device(name: str, local_rank: int = 0) -> torch.device:
+    """``auto`` -> CUDA when available, else CPU; ``cuda`` -> this process's local GPU."""
+    if not isinstance(name, str) or not _DEVICE.fullmatch(name):
+        raise UsageError(f"unknown device {name!r}: use cpu, cuda, cuda:N or auto")
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise UsageError(f"device {name!r}: torch sees no CUDA GPU; use --device cpu")
+        return torch.device(name if ":" in name else f"cuda:{local_rank}")
+    return torch.device(name)
+
+
+def check_precision(precision: str) -> str:
+    """`precision` if it is one of :data:`PRECISIONS`; a one-line UsageError otherwise."""
+    if precision not in PRECISIONS:
+        raise UsageError(f"unknown precision {precision!r}: choose from {', '.join(PRECISIONS)}")
+    return precision
+
+
+def autocast(device: torch.device, precision: str) -> AbstractContextManager:
+    """The autocast context of `precision` on `device` (a no-op for fp32)."""
+    if check_precision(precision) == "fp32":
+        return nullcontext()
+    if precision == "fp16" and device.type != "cuda":
+        raise UsageError("precision fp16 needs a CUDA device; on the CPU use bf16")
+    return torch.autocast(device.type, dtype=DTYPES[precision])
+
+
+def synchronize(device: torch.device) -> None:
+    """Wait for `device`'s queued work (timings and memory probes end when the GPU is done)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)

@@ -1,0 +1,288 @@
+"""Checkpoints: safetensors weights plus a JSON sidecar that rebuilds the model on its own.
+
+A checkpoint ``NAME`` is two files:
+
+- ``NAME.safetensors``: the model's state dict (parameters and buffers). Its header carries
+  the sidecar's JSON as well, so the weights file stands alone and its metadata can never
+  belong to other weights (the two files are replaced one after the other, and a crash in
+  between would leave a stale ``.json``; loading trusts the header).
+- ``NAME.json``: model name, every architecture option, training config, dataset
+  fingerprint, step, metrics, package and torch versions.
+
+Training state for resuming (optimizer, scaler, RNG, position in the data, and a copy of the
+weights so that one atomic file holds a consistent state) is ``NAME.state.pt``, written with
+``torch.save`` of plain tensors and containers and read with ``weights_only=True``.
+
+Every file is written to a temporary file in the same folder and moved into place with
+``os.replace``: an interrupted or failed write never replaces a good checkpoint.
+"""
+
+from __future__ import annotations
+
+import datetime
+import io
+import json
+import uuid
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load as load_safetensors_bytes
+from safetensors.torch import save as save_safetensors_bytes
+from torch import nn
+
+from dicc import __version__
+from dicc.errors import UsageError
+from dicc.files import atomic_write, jsonable, write_json
+from dicc.models.registry import build_model, spec_of
+
+FORMAT = "dicc-checkpoint/1"
+WEIGHTS_SUFFIX = ".safetensors"
+SIDECAR_SUFFIX = ".json"
+STATE_SUFFIX = ".state.pt"
+_HEADER_KEY = "dicc"
+
+
+# ---------------------------------------------------------------------------- model identity
+
+
+def model_spec(model: nn.Module) -> tuple[str, dict[str, Any]]:
+    """(registry name, architecture options) that ``dicc.build_model`` rebuilds `model` from."""
+    return spec_of(model)
+
+
+def _stem(path: str | Path) -> Path:
+    path = Path(path)
+    for suffix in (STATE_SUFFIX, WEIGHTS_SUFFIX, SIDECAR_SUFFIX):
+        if path.name.endswith(suffix):
+            return path.with_name(path.name[: -len(suffix)])
+    return path
+
+
+def checkpoint_files(path: str | Path) -> tuple[Path, Path]:
+    """(weights, sidecar) paths of the checkpoint named by `path` (stem or either file)."""
+    stem = _stem(path)
+    return stem.with_name(stem.name + WEIGHTS_SUFFIX), stem.with_name(stem.name + SIDECAR_SUFFIX)
+
+
+# ---------------------------------------------------------------------------- save / load
+
+
+def save_checkpoint(
+    model: nn.Module,
+    path: str | Path,
+    *,
+    step: int = 0,
+    metrics: dict[str, Any] | None = None,
+    config: dict[str, Any] | None = None,
+    dataset: dict[str, Any] | None = None,
+    dtype: torch.dtype | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write checkpoint `path` (a stem: ``runs/x/best`` -> best.safetensors + best.json).
+
+    `dtype` (e.g. torch.float16 for shipped weights) converts floating tensors on the way
+    out; `extra` adds sidecar fields (say, the command and device that trained them).
+    Non-finite weights are refused with a ValueError, so a diverged model never replaces a
+    good checkpoint. Returns the weights path.
+    """
+    name, options = model_spec(model)
+    tensors = {}
+    for key, value in model.state_dict().items():
+        value = value.detach().cpu()
+        if value.is_floating_point():
+            if not bool(torch.isfinite(value).all()):
+                raise ValueError(f"refusing to save {path}: tensor {key} holds NaN or inf")
+            if dtype is not None:
+                value = value.to(dtype)
+        tensors[key] = value.contiguous()
+    sidecar = jsonable(
+        {
+            "format": FORMAT,
+            "id": uuid.uuid4().hex,
+            "model": name,
+            "options": options,
+            "step": step,
+            "metrics": metrics or {},
+            "config": config or {},
+            "dataset": dataset or {},
+            "dtype": str(dtype or next(iter(tensors.values())).dtype).replace("torch.", ""),
+            "dicc_version": __version__,
+            "torch_version": torch.__version__,
+            "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            **(extra or {}),
+        }
+    )
+    payload = save_safetensors_bytes(tensors, metadata={_HEADER_KEY: json.dumps(sidecar)})
+    weights, sidecar_path = checkpoint_files(path)
+    atomic_write(weights, lambda f: f.write(payload))
+    write_json(sidecar_path, sidecar)
+    return weights
+
+
+def read_sidecar(path: str | Path) -> dict[str, Any]:
+    """The metadata of checkpoint `path`: the copy in the weights header, else the .json."""
+    weights, sidecar = checkpoint_files(resolve(path))
+    try:
+        with safe_open(str(weights), framework="pt") as handle:
+            header = (handle.metadata() or {}).get(_HEADER_KEY)
+    except (OSError, SafetensorError) as err:
+        raise UsageError(f"{weights} is not a readable safetensors file: {err}") from None
+    try:
+        data = json.loads(header) if header else json.loads(sidecar.read_text())
+    except FileNotFoundError:
+        raise UsageError(
+            f"{weights} has no dicc metadata and no {sidecar.name} beside it; "
+            "it was not written by dicc, so its model is unknown"
+        ) from None
+    except json.JSONDecodeError as err:
+        raise UsageError(f"checkpoint metadata of {weights} is not valid JSON: {err}") from None
+    if not isinstance(data, dict) or "model" not in data:
+        raise UsageError(f"{sidecar} does not name a model; is it a dicc checkpoint?")
+    return data
+
+
+def read_weights(path: str | Path) -> dict[str, torch.Tensor]:
+    """The tensors of checkpoint `path`, on the CPU."""
+    weights, _ = checkpoint_files(resolve(path))
+    try:
+        return load_safetensors_bytes(weights.read_bytes())
+    except (OSError, SafetensorError) as err:
+        raise UsageError(f"{weights} is not a readable safetensors file: {err}") from None
+
+
+def resolve(path: str | Path) -> Path:
+    """The checkpoint stem that `path` names: a stem, either file, or a run folder (its
+    ``best``, else its ``last``). UsageError when there is none."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("best", "last"):
+            if (path / (name + WEIGHTS_SUFFIX)).is_file():
+                return path / name
+        raise UsageError(f"{path} holds no checkpoint (best.safetensors or last.safetensors)")
+    weights, _ = checkpoint_files(path)
+    if not weights.is_file():
+        raise UsageError(f"no checkpoint at {path}: expected {weights}")
+    return _stem(path)
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> nn.Module:
+    """Rebuild the model of checkpoint `path` from its metadata alone and load its weights.
+
+    `path` is a checkpoint stem, its ``.safetensors`` or ``.json``, or a run folder. The model
+    is returned in eval mode on `device`, with the metadata as ``model.checkpoint_info``.
+    """
+    info = read_sidecar(path)
+    model = build_model(info["model"], **info.get("options", {}))
+    state = read_weights(path)
+    problems = state_mismatch(model, state)
+    if problems:
+        raise UsageError(
+            f"checkpoint {path} does not fit the model it names ({info['model']}): {problems}"
+        )
+    model.load_state_dict(state)
+    model.checkpoint_info = info
+    return model.to(device).eval()
+
+
+# ---------------------------------------------------------------------------- shipped weights
+
+
+def _weights_dir():
+    return resources.files("dicc") / "weights"
+
+
+def available_pretrained() -> list[str]:
+    """Names of the checkpoints shipped in dicc/weights/."""
+    folder = _weights_dir()
+    if not folder.is_dir():
+        return []
+    return sorted(
+        entry.name[: -len(WEIGHTS_SUFFIX)]
+        for entry in folder.iterdir()
+        if entry.name.endswith(WEIGHTS_SUFFIX)
+    )
+
+
+def pretrained_path(name: str) -> Path:
+    """The stem of shipped checkpoint `name`; UsageError listing the shipped ones if absent."""
+    if name not in available_pretrained():
+        shipped = ", ".join(available_pretrained()) or "none in this installation"
+        raise UsageError(f"no pretrained checkpoint named {name!r}; available: {shipped}")
+    with resources.as_file(_weights_dir() / (name + WEIGHTS_SUFFIX)) as weights:
+        return _stem(weights)
+
+
+def load_pretrained(name: str, device: str | torch.device = "cpu") -> nn.Module:
+    """A checkpoint shipped with the package, by name (``dicc-rds``, ``regression-photo``...)."""
+    return load_checkpoint(pretrained_path(name), device)
+
+
+# ---------------------------------------------------------------------------- fine-tuning
+
+
+def state_mismatch(model: nn.Module, state: dict[str, torch.Tensor], limit: int = 4) -> str:
+    """One line naming the tensors where `state` and `model` disagree, or "" if they fit."""
+    own = model.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    shapes = [
+        f"{k} (model {list(own[k].shape)}, checkpoint {list(state[k].shape)})"
+        for k in own
+        if k in state and own[k].shape != state[k].shape
+    ]
+    parts = []
+    groups = (("shape differs", shapes), ("missing", missing), ("unexpected", unexpected))
+    for label, keys in groups:
+        if keys:
+            more = f" and {len(keys) - limit} more" if len(keys) > limit else ""
+            parts.append(f"{len(keys)} {label}: {', '.join(keys[:limit])}{more}")
+    return "; ".join(parts)
+
+
+def init_from(model: nn.Module, source: str, strict: bool = True) -> str:
+    """Load the weights of `source` (checkpoint path, run folder or shipped name) into `model`.
+
+    Strict: any tensor that is missing, unexpected or of another shape is a UsageError that
+    names them. Not strict: the tensors that fit are loaded and the rest keep their values.
+    Returns a one-line note of what was loaded.
+    """
+    stem = pretrained_path(source) if source in available_pretrained() else resolve(source)
+    info = read_sidecar(stem)
+    state = read_weights(stem)
+    problems = state_mismatch(model, state)
+    name, _ = model_spec(model)
+    if problems and strict:
+        raise UsageError(
+            f"--init {source} ({info['model']}) does not fit model {name}: {problems}; "
+            "use a checkpoint of the same architecture, or set init_strict=false"
+        )
+    own = model.state_dict()
+    fitting = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    if not fitting:
+        raise UsageError(f"--init {source}: no tensor of it fits model {name}")
+    model.load_state_dict(fitting, strict=False)
+    note = f"initialised {len(fitting)}/{len(own)} tensors from {stem} ({info['model']})"
+    return note + (f"; kept fresh: {problems}" if problems else "")
+
+
+# ---------------------------------------------------------------------------- training state
+
+
+def save_state(path: str | Path, state: dict[str, Any]) -> Path:
+    """Atomically write a resume state (plain tensors, numbers, strings, containers)."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return atomic_write(path, lambda f: f.write(buffer.getvalue()))
+
+
+def load_state(path: str | Path) -> dict[str, Any]:
+    """A resume state written by :func:`save_state`, loaded with ``weights_only=True``."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise UsageError(f"no resume state at {path}; was the run started by dicc train?") from None
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise UsageError(f"resume state {path} cannot be read: {err}") from None

@@ -1,0 +1,170 @@
+"""ONNX export of a model (``dicc export``), checked against PyTorch with onnxruntime.
+
+The exported graph takes ``left`` and ``right`` (B, 3, H, W) float32 in [0, 1] and returns
+``disp`` (B, H, W) pixels and, for the cost-volume models, ``entropy`` (B, H, W) nats: the
+model's own outputs, value checks left out (an ONNX graph cannot raise; validate inputs before
+feeding it). With ``dynamic`` the batch, H and W are free (H, W from the model's minimum up);
+otherwise the graph is fixed to the example size. DICC models are exported with
+``matching_impl`` ``split`` (the first Matching Net layer runs once, dicc.models.fast_matching) or
+``plain``; onnxruntime folds BatchNorm itself.
+
+Needs the ``onnx`` extra (onnx, onnxscript; onnxruntime for the check):
+``pip install 'dicc-stereo[onnx]'``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from dicc.errors import UsageError
+from dicc.hub.resolve import resolve_model
+from dicc.models.stereo import CostVolumeModel
+
+DEFAULT_OPSET = 18  # the dynamo exporter's native opset; onnxruntime >= 1.14 runs it
+EXPORT_IMPLS = ("split", "plain")
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """``model``: checkpoint, run folder, pretrained or registry name; ``out``: the .onnx
+    file; ``height`` x ``width``: example input (pixels); ``check_sizes``: (H, W) pairs on
+    which onnxruntime's output is compared with PyTorch's (default: the example and, when
+    dynamic, one other size); ``tolerance``: largest accepted |disp difference|, pixels."""
+
+    model: str
+    out: str
+    height: int = 96
+    width: int = 192
+    max_disp: int | None = None
+    opset: int = DEFAULT_OPSET
+    dynamic: bool = True
+    matching_impl: str = "split"
+    check: bool = True
+    check_sizes: tuple[tuple[int, int], ...] = ()
+    tolerance: float = 1e-3
+    allow_untrained: bool = False
+
+
+class ExportMismatch(RuntimeError):
+    """onnxruntime's output differs from PyTorch's beyond the tolerance (nothing written)."""
+
+
+@dataclass
+class ExportResult:
+    path: Path
+    outputs: tuple[str, ...]
+    checks: list[tuple[tuple[int, int], dict[str, float]]] = field(default_factory=list)
+    check_skipped: str = ""  # why the onnxruntime check did not run
+
+    @property
+    def max_diff(self) -> float:
+        return max((d["disp"] for _, d in self.checks), default=0.0)
+
+
+class ExportedStereo(nn.Module):
+    """``model(left, right)`` reduced to a tuple of tensors: (disp,) or (disp, entropy)."""
+
+    def __init__(self, model: nn.Module, outputs: tuple[str, ...]) -> None:
+        super().__init__()
+        self.model, self.outputs = model, outputs
+
+    def forward(self, left: Tensor, right: Tensor) -> tuple[Tensor, ...]:
+        out = self.model(left, right)
+        return tuple(out[key] for key in self.outputs)
+
+
+def _prepare(config: ExportConfig) -> tuple[nn.Module, tuple[str, ...]]:
+    if config.matching_impl not in EXPORT_IMPLS:
+        raise UsageError(f"--matching-impl must be one of {', '.join(EXPORT_IMPLS)}, "
+                         f"got {config.matching_impl!r}")
+    loaded = resolve_model(config.model, config.max_disp, "cpu", config.allow_untrained)
+    if getattr(loaded.model, "cpu_only", False):
+        raise UsageError(f"{loaded.name} is not a torch network: export a dicc model or checkpoint")
+    model = loaded.model.float().eval()
+    if hasattr(model.config, "matching_impl"):
+        model.matching_impl = config.matching_impl
+    min_size = model.min_size
+    if min(config.height, config.width) < min_size:
+        raise UsageError(f"example size {config.height}x{config.width} is below the model's "
+                         f"minimum {min_size}x{min_size}: use --size {min_size}x{2 * min_size}")
+    outputs = ("disp", "entropy") if isinstance(model, CostVolumeModel) else ("disp",)
+    return model, outputs
+
+
+def _example(height: int, width: int, seed: int = 0) -> tuple[Tensor, Tensor]:
+    generator = torch.Generator().manual_seed(seed)
+    return tuple(torch.rand(1, 3, height, width, generator=generator) for _ in range(2))
+
+
+def export_onnx(config: ExportConfig) -> ExportResult:
+    """Export, write ``config.out`` atomically, and (if onnxruntime is installed and
+    ``check``) compare with PyTorch on ``check_sizes``."""
+    try:
+        import onnx  # noqa: F401 - the exporter needs both
+        import onnxscript  # noqa: F401
+    except ImportError as err:
+        raise UsageError(f"dicc export needs the onnx extra ({err.name} is missing): "
+                         "pip install 'dicc-stereo[onnx]'") from None
+    model, outputs = _prepare(config)
+    wrapper = ExportedStereo(model, outputs).eval()
+    example = _example(config.height, config.width)
+    dynamic_shapes = None
+    if config.dynamic:
+        dims = {0: torch.export.Dim("batch", max=64),
+                2: torch.export.Dim("height", min=model.min_size, max=8192),
+                3: torch.export.Dim("width", min=model.min_size, max=8192)}
+        dynamic_shapes = {"left": dims, "right": dims}
+    out = Path(config.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            # Both inputs share their Dims on purpose; the exporter warns that it noticed.
+            warnings.filterwarnings("ignore", message=".*shares the same shape constraints")
+            program = torch.onnx.export(
+                wrapper, example, dynamo=True, opset_version=config.opset,
+                input_names=["left", "right"], output_names=list(outputs),
+                dynamic_shapes=dynamic_shapes, external_data=False, verbose=False,
+            )
+        program.save(tmp)
+        result = ExportResult(out, outputs)
+        if config.check:
+            _check(config, model, outputs, tmp, result)
+            if result.max_diff > config.tolerance:
+                raise ExportMismatch(
+                    f"onnxruntime's disparity differs from PyTorch's by {result.max_diff:.3g} px "
+                    f"(tolerance {config.tolerance:g}); {out} was not written"
+                )
+        os.replace(tmp, out)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return result
+
+
+def _check(config: ExportConfig, model: nn.Module, outputs: tuple[str, ...], path: str,
+           result: ExportResult) -> None:
+    try:
+        import onnxruntime
+    except ImportError:
+        result.check_skipped = "onnxruntime is not installed (pip install 'dicc-stereo[onnx]')"
+        return
+    sizes = config.check_sizes or ((config.height, config.width),) + (
+        ((config.height + model.min_size, config.width + model.min_size // 2 + 1),)
+        if config.dynamic else ())
+    session = onnxruntime.InferenceSession(path, providers=["CPUExecutionProvider"])
+    for index, (height, width) in enumerate(sizes):
+        left, right = _example(height, width, seed=index + 1)
+        with torch.no_grad():
+            expected = model(left, right)
+        got = session.run(list(outputs), {"left": left.numpy(), "right": right.numpy()})
+        diffs = {key: float((torch.from_numpy(value) - expected[key]).abs().max())
+                 for key, value in zip(outputs, got, strict=True)}
+        result.checks.append(((height, width), diffs))

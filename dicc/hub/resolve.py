@@ -1,0 +1,148 @@
+"""Turn the ``--model NAME_OR_CKPT`` of ``dicc eval`` / ``dicc predict`` into a ready model.
+
+Resolution order (a name wins over a file of that name: write ``./NAME`` for the file):
+
+1. a pretrained name (:data:`PRETRAINED`, or any checkpoint shipped in ``dicc/weights``):
+   ``dicc.load_pretrained``;
+2. a registry name (``dicc.build_model``) with fresh weights. Only models without learnable
+   parameters (``ssd``, ``sgbm``) mean anything untrained, so the others are refused unless
+   ``allow_untrained`` is set;
+3. anything else is a checkpoint path or a run folder (``dicc.load_checkpoint``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dicc.errors import UsageError
+from dicc.hub.checkpoint import (
+    available_pretrained,
+    load_checkpoint,
+    pretrained_path,
+    state_mismatch,
+)
+from dicc.models.layers import count_parameters
+from dicc.models.registry import build_model, list_models, spec_of
+from dicc.models.stereo import CostVolumeModel
+
+# The checkpoints the training issue ships (dicc/weights/NAME.safetensors), and how to make
+# each one until it is shipped.
+PRETRAINED: dict[str, str] = {
+    "dicc-rds": "dicc train --model dicc --data rds.h5 --out runs/dicc-rds",
+    "baseline3d-rds": "dicc train --model baseline3d --data rds.h5 --out runs/baseline3d-rds",
+    "regression-rds": "dicc train --model regression --data rds.h5 --out runs/regression-rds",
+    "dicc-photo": "dicc train --model dicc --data photo.h5 --out runs/dicc-photo",
+    "regression-photo": "dicc train --model regression --data photo.h5 --out runs/regression-photo",
+}
+CHECKPOINT_SUFFIXES = (".safetensors", ".json")
+
+
+@dataclass
+class LoadedModel:
+    """A model ready to infer: ``model(left, right)`` on ``device``, (B, 3, H, W) in [0, 1]
+    -> dict with ``disp`` (B, H, W) pixels (and ``entropy`` (B, H, W) nats when
+    ``has_entropy``)."""
+
+    model: Any
+    spec: str  # what the user passed
+    name: str  # registry name
+    source: str  # checkpoint | pretrained | registry
+    max_disp: int
+    device: torch.device
+    config: dict[str, Any]
+    has_entropy: bool
+    checkpoint: dict[str, Any] | None = None  # the checkpoint's sidecar, where there is one
+
+
+def resolve_model(
+    spec: str,
+    max_disp: int | None = None,
+    device: torch.device | str = "cpu",
+    allow_untrained: bool = False,
+    default_max_disp: int = 192,
+) -> LoadedModel:
+    """Build or load the model that ``spec`` names, in eval mode on ``device``.
+
+    ``max_disp`` (pixels) overrides a checkpoint's own range (the weights do not depend on
+    it for per-shift models; where they do, the mismatch is a UsageError); for a model built
+    from scratch, ``None`` means ``default_max_disp``.
+    """
+    device = torch.device(device)
+    if spec in available_pretrained():
+        return _from_checkpoint(spec, pretrained_path(spec), "pretrained", max_disp, device)
+    if spec in PRETRAINED:
+        raise UsageError(
+            f"pretrained model {spec!r} is not shipped yet: train one with "
+            f"`{PRETRAINED[spec]}` and pass --model runs/{spec}, or use --model sgbm or ssd"
+        )
+    if spec in list_models():
+        return _from_registry(spec, max_disp or default_max_disp, device, allow_untrained)
+    path = Path(spec).expanduser()
+    if not (path.exists() or path.suffix in CHECKPOINT_SUFFIXES or len(path.parts) > 1):
+        known = ", ".join([*list_models(), *PRETRAINED])
+        raise UsageError(f"unknown model {spec!r}: pass a checkpoint path or one of {known}")
+    return _from_checkpoint(spec, spec, "checkpoint", max_disp, device)
+
+
+def _from_registry(
+    spec: str, max_disp: int, device: torch.device, allow_untrained: bool
+) -> LoadedModel:
+    model = build_model(spec, max_disp=max_disp)
+    if count_parameters(model) and not allow_untrained:
+        raise UsageError(
+            f"model {spec!r} has learnable weights and none were given: train it with "
+            f"`dicc train --model {spec} ...` and pass the checkpoint, or add --allow-untrained"
+        )
+    return _ready(model, spec, "registry", device, None)
+
+
+def _from_checkpoint(
+    spec: str, path, source: str, max_disp: int | None, device: torch.device
+) -> LoadedModel:
+    model = load_checkpoint(path)
+    info = model.checkpoint_info
+    if max_disp is not None and max_disp != model.config.max_disp:
+        model = _with_max_disp(model, max_disp, spec)
+        model.checkpoint_info = info
+    return _ready(model, spec, source, device, info)
+
+
+def _with_max_disp(model, max_disp: int, spec: str):
+    """The same weights in a model built for another disparity range."""
+    name, options = spec_of(model)
+    if not isinstance(model, CostVolumeModel):
+        # A regression net's output is max_disp * sigmoid(.): another range would rescale
+        # every prediction instead of widening a search.
+        raise UsageError(
+            f"checkpoint {spec} ({name}) predicts disparities up to its trained "
+            f"{model.config.max_disp} px and cannot run at --max-disp {max_disp}: drop --max-disp"
+        )
+    rebuilt = build_model(name, **{**options, "max_disp": max_disp})
+    state = model.state_dict()
+    problems = state_mismatch(rebuilt, state)
+    if problems:
+        raise UsageError(
+            f"checkpoint {spec} ({name}, max_disp {model.config.max_disp}) cannot run at "
+            f"--max-disp {max_disp}: {problems}; drop --max-disp"
+        )
+    rebuilt.load_state_dict(state)
+    return rebuilt
+
+
+def _ready(model, spec: str, source: str, device: torch.device, info) -> LoadedModel:
+    model = model.to(device).eval()
+    return LoadedModel(
+        model=model,
+        spec=spec,
+        name=model.config.name,
+        source=source,
+        max_disp=model.config.max_disp,
+        device=device,
+        config=model.config_dict(),
+        has_entropy=isinstance(model, CostVolumeModel),
+        checkpoint=info,
+    )

@@ -1,0 +1,163 @@
+"""Training and validation data of a run: datasets, augmentation, resumable sharded loaders.
+
+The order of the training samples is a function of (seed, epoch, rank) and augmentation a
+function of (seed, epoch, sample index) (see ``dicc.datasets.transforms``), so a run resumed at
+step k sees exactly the batches that an uninterrupted run sees from step k on, with any number
+of DataLoader workers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, DistributedSampler
+from torch.utils.data.dataloader import default_collate
+
+from dicc.datasets import get_dataset, parse_dataset_spec
+from dicc.datasets.base import StereoDataset
+from dicc.datasets.transforms import Compose, PhotometricAugment, RandomCrop, VerticalJitter
+from dicc.errors import UsageError
+from dicc.train.config import TrainConfig
+
+BATCH_KEYS = ("left", "right", "disp", "valid")
+
+
+def train_transform(cfg: TrainConfig) -> Compose:
+    """Random crop to ``cfg.crop``, then (when ``cfg.augment``) photometric changes per view
+    and vertical jitter of the right view."""
+    steps: list = [RandomCrop(*cfg.crop, seed=cfg.seed)]
+    if cfg.augment:
+        steps.append(
+            PhotometricAugment(
+                brightness=(1 - cfg.brightness, 1 + cfg.brightness),
+                contrast=(1 - cfg.contrast, 1 + cfg.contrast),
+                gamma=(1 - cfg.gamma, 1 + cfg.gamma),
+                noise=cfg.noise,
+                seed=cfg.seed,
+            )
+        )
+        if cfg.vertical_jitter > 0:
+            steps.append(VerticalJitter(cfg.vertical_jitter, seed=cfg.seed))
+    return Compose(steps)
+
+
+def open_dataset(spec: str, split: str, cfg: TrainConfig, transform=None) -> StereoDataset:
+    """The dataset named by `spec` (``kitti2015:/path``, ``rds.h5``...) for one split."""
+    name, root = parse_dataset_spec(spec)
+    return get_dataset(
+        name, root=root, split=split, max_disp=cfg.max_disp or None, transform=transform,
+        **cfg.data_options,
+    )
+
+
+def open_datasets(cfg: TrainConfig) -> tuple[StereoDataset, StereoDataset | None]:
+    """(training set with augmentation, validation set or None when val_data is "none")."""
+    train = open_dataset(cfg.data, cfg.train_split, cfg, train_transform(cfg))
+    if cfg.val_data.lower() == "none":
+        return train, None
+    val = open_dataset(cfg.val_data or cfg.data, cfg.val_split, cfg)
+    return train, val
+
+
+def check_crop(dataset: StereoDataset, crop: tuple[int, int]) -> None:
+    """UsageError when `crop` (H, W) is larger than the first training frame."""
+    height, width = dataset.load(0)["left"].shape[-2:]
+    if crop[0] > height or crop[1] > width:
+        raise UsageError(
+            f"crop {crop[0]}x{crop[1]} is larger than the training frames ({height}x{width}); "
+            "pass a smaller --crop H W"
+        )
+
+
+def batches_per_epoch(dataset: StereoDataset, batch_size: int, world: int) -> int:
+    """Full batches each process takes from one pass over `dataset` (the tail is dropped)."""
+    count = (len(dataset) // world) // batch_size
+    if count == 0:
+        raise UsageError(
+            f"{len(dataset)} training samples cannot fill one batch of {batch_size} on each of "
+            f"{world} processes; lower batch_size or use more data"
+        )
+    return count
+
+
+def _ignore_sigint(_worker_id: int) -> None:
+    # Ctrl-C reaches the whole process group; only the main process decides to stop (and
+    # saves a checkpoint first), so workers must not die under it mid-batch.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _collate(samples: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
+    return default_collate([{k: s[k] for k in BATCH_KEYS} for s in samples])
+
+
+def epoch_indices(length: int, cfg: TrainConfig, rank: int, world: int, epoch: int) -> list[int]:
+    """This rank's sample order for `epoch`: a seeded shuffle, sharded over `world` ranks."""
+    sampler = DistributedSampler(
+        range(length), num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed, drop_last=True
+    )
+    sampler.set_epoch(epoch)
+    return list(sampler)
+
+
+def train_loader(
+    dataset: StereoDataset, cfg: TrainConfig, rank: int, world: int, epoch: int, skip: int
+) -> DataLoader:
+    """Batches of `epoch` for this rank, starting after its first `skip` batches."""
+    dataset.set_epoch(epoch)
+    indices = epoch_indices(len(dataset), cfg, rank, world, epoch)[skip * cfg.batch_size :]
+    seed = int(np.random.SeedSequence([cfg.seed, epoch, rank]).generate_state(1)[0])
+    return DataLoader(
+        dataset,
+        batch_size=cfg.batch_size,
+        sampler=indices,
+        drop_last=True,
+        num_workers=cfg.num_workers,
+        collate_fn=_collate,
+        worker_init_fn=_ignore_sigint,
+        generator=torch.Generator().manual_seed(seed),
+        pin_memory=torch.cuda.is_available() and cfg.device != "cpu",
+    )
+
+
+def fingerprint(spec: str, dataset: StereoDataset) -> dict[str, Any]:
+    """What identifies the training data in a checkpoint: spec, split, size, and a digest of
+    the source (the first MiB and the size of a file; names and sizes of a folder's files)."""
+    out: dict[str, Any] = {
+        "spec": spec,
+        "name": dataset.name,
+        "split": dataset.split,
+        "samples": len(dataset),
+        "max_disp": dataset.max_disp,
+    }
+    if isinstance(getattr(dataset, "params", None), dict):
+        out["params"] = dataset.params
+    _, root = parse_dataset_spec(spec)
+    if root:
+        out.update(_digest(Path(root)))
+    return out
+
+
+def _digest(root: Path, max_files: int = 20000) -> dict[str, Any]:
+    digest = hashlib.sha256()
+    if root.is_file():
+        with root.open("rb") as handle:
+            digest.update(handle.read(1 << 20))
+        return {"bytes": root.stat().st_size, "sha256_head": digest.hexdigest()}
+    if not root.is_dir():
+        return {}
+    files = 0
+    for folder, dirs, names in os.walk(root):
+        dirs.sort()
+        for name in sorted(names):
+            path = Path(folder, name)
+            digest.update(f"{path.relative_to(root)}:{path.stat().st_size}\n".encode())
+            files += 1
+            if files >= max_files:
+                return {"files": files, "sha256_listing": digest.hexdigest(), "truncated": True}
+    return {"files": files, "sha256_listing": digest.hexdigest()}

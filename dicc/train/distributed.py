@@ -1,0 +1,71 @@
+"""Data-parallel training under ``torchrun``: process group, device, and agreement between ranks.
+
+``torchrun --nproc_per_node N -m dicc train ...`` (or ``python -m torch.distributed.run``)
+sets RANK, WORLD_SIZE and LOCAL_RANK; without them a run is a single process and nothing here
+touches torch.distributed. Backend: NCCL on CUDA, gloo on the CPU.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import torch
+import torch.distributed as dist
+
+from dicc.devices import pick_device
+
+
+@dataclass
+class Context:
+    """Where this process runs: its rank among `world` processes and its device."""
+
+    rank: int
+    world: int
+    device: torch.device
+    owns_group: bool = False
+
+    @property
+    def is_main(self) -> bool:
+        """The process that writes files and evaluates (rank 0)."""
+        return self.rank == 0
+
+    @property
+    def distributed(self) -> bool:
+        return self.world > 1
+
+    def agree(self, values: list[float]) -> list[float]:
+        """The sum of `values` over all ranks (the values themselves in a single process).
+
+        One collective per call: every rank must call it at the same point of the loop.
+        """
+        if not self.distributed:
+            return list(values)
+        tensor = torch.tensor(values, dtype=torch.float64, device=self.device)
+        dist.all_reduce(tensor)
+        return tensor.tolist()
+
+    def barrier(self) -> None:
+        if self.distributed:
+            dist.barrier()
+
+    def close(self) -> None:
+        """Tear down the process group if :func:`setup` created it."""
+        if self.owns_group and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def setup(device: str) -> Context:
+    """This process's Context; joins the torchrun process group when WORLD_SIZE > 1."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    torch_device = pick_device(device, local_rank)
+    if world <= 1:
+        return Context(0, 1, torch_device)
+    owns = False
+    if not dist.is_initialized():
+        if torch_device.type == "cuda":
+            torch.cuda.set_device(torch_device)
+        dist.init_process_group("nccl" if torch_device.type == "cuda" else "gloo")
+        owns = True
+    return Context(dist.get_rank(), dist.get_world_size(), torch_device, owns)

@@ -1,0 +1,1 @@
+"""The generalization report (``dicc report``): plan, domains, scoring, sections, rendering."""

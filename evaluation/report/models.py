@@ -1,0 +1,110 @@
+"""The models of a generalization report: which are available, what each was trained on,
+and each one built for the disparity range of the data it is scored on.
+
+A model that the project knows but that is not shipped yet is kept as an entry with the
+command that makes it, so that the report lists it as "not available" instead of failing; a
+name or path that means nothing is a UsageError, as in ``dicc eval``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from dicc.errors import UsageError
+from dicc.hub.checkpoint import available_pretrained
+from dicc.hub.resolve import PRETRAINED, LoadedModel, resolve_model
+
+REFERENCE_MODELS = ("ssd", "sgbm")  # no training data: the anchors of every table
+
+
+@dataclass
+class Entry:
+    """One model of the report. ``loaded`` is None when it is not available, and then
+    ``missing`` says how to get it. ``trained_on``: ``rds`` (random dots), ``photo``
+    (rdsgen's photo texture), ``nothing`` (SSD, SGBM), another dataset's name, or
+    ``unknown``; ``train_params``: the rdsgen parameters of its training data."""
+
+    spec: str
+    loaded: LoadedModel | None = None
+    missing: str | None = None
+    trained_on: str = "unknown"
+    train_params: dict[str, Any] | None = None
+    _built: dict[int, tuple[LoadedModel, str]] = field(default_factory=dict, repr=False)
+
+    @property
+    def available(self) -> bool:
+        return self.loaded is not None
+
+    @property
+    def parameters(self) -> int:
+        """Learnable parameters (0 for classical methods)."""
+        if not isinstance(self.loaded.model, torch.nn.Module):
+            return 0
+        return sum(p.numel() for p in self.loaded.model.parameters())
+
+    def at(self, max_disp: int) -> tuple[LoadedModel, str]:
+        """The model built for disparities up to ``max_disp`` pixels, and a note when it had
+        to keep its own range instead.
+
+        Cost-volume models and SGBM search any range with the same weights. A regression
+        network's range is fixed by its output scale (max_disp * sigmoid), so it keeps the
+        one it was trained with.
+        """
+        if max_disp not in self._built:
+            self._built[max_disp] = self._build(max_disp)
+        return self._built[max_disp]
+
+    def _build(self, max_disp: int) -> tuple[LoadedModel, str]:
+        own = self.loaded
+        if max_disp == own.max_disp:
+            return own, ""
+        if own.source in ("checkpoint", "pretrained") and not own.has_entropy:
+            return own, f"kept its trained range of {own.max_disp} px"
+        try:
+            return resolve_model(self.spec, max_disp, own.device), ""
+        except UsageError as err:
+            return own, f"kept its range of {own.max_disp} px ({err})"
+
+
+def default_specs() -> list[str]:
+    """Every model the project ships or plans to ship (by name), then SSD and SGBM."""
+    shipped = available_pretrained()
+    return [*PRETRAINED, *(n for n in shipped if n not in PRETRAINED), *REFERENCE_MODELS]
+
+
+def build_entries(specs: list[str], device: torch.device) -> list[Entry]:
+    """Resolve ``specs`` (duplicates dropped). UsageError for a name or path that is not a
+    model; a known but unshipped name becomes an unavailable entry."""
+    shipped = set(available_pretrained())
+    entries = []
+    for spec in dict.fromkeys(specs):
+        if spec in PRETRAINED and spec not in shipped:
+            how = (f"not shipped yet: train it with `{PRETRAINED[spec]}` and pass "
+                   f"--models runs/{spec}")
+            entries.append(Entry(spec, missing=how, trained_on=_planned_domain(spec)))
+            continue
+        loaded = resolve_model(spec, None, device)
+        trained_on, params = training_data(loaded)
+        entries.append(Entry(spec, loaded, trained_on=trained_on, train_params=params))
+    return entries
+
+
+def training_data(loaded: LoadedModel) -> tuple[str, dict[str, Any] | None]:
+    """(domain name, rdsgen parameters or None) of the data ``loaded`` was trained on,
+    read from its checkpoint's dataset fingerprint."""
+    if loaded.checkpoint is None:
+        return "nothing", None
+    dataset = loaded.checkpoint.get("dataset") or {}
+    params = dataset.get("params")
+    if isinstance(params, dict) and params.get("texture") == "dots":
+        return "rds", params
+    if isinstance(params, dict) and params.get("texture") == "photo":
+        return "photo", params
+    return dataset.get("name") or "unknown", None
+
+
+def _planned_domain(name: str) -> str:
+    return "photo" if name.endswith("-photo") else "rds"

@@ -1,0 +1,391 @@
+"""The sections of ``dicc report``, as :mod:`dicc.evaluation.report.render` blocks, built from
+the plan (:class:`dicc.evaluation.report.run.Plan`) and the scores of the runner.
+
+A score is the dict that :class:`dicc.evaluation.report.run.Scorer` stores: ``pooled`` metrics per
+region (``all``, ``noc``), ``runtime``, ``memory``, ``run_max_disp`` and a ``note``. Every
+table reads pooled metrics over all pixels with ground truth (KITTI-devkit style) unless it
+says otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from dicc.errors import UsageError
+from dicc.evaluation import visualize
+from dicc.evaluation.metrics import compute, to_numpy
+from dicc.evaluation.report.figures import (
+    cost_curves_png,
+    marked_image_png,
+    matching_distribution,
+    pick_probes,
+    sweep_png,
+)
+from dicc.evaluation.report.models import Entry
+from dicc.evaluation.report.render import Grid, Paragraph, Picture, Section, Table
+from dicc.evaluation.runner import infer
+from dicc.models.stereo import round_max_disp
+
+if TYPE_CHECKING:
+    from dicc.evaluation.report.run import Plan, Scorer
+
+Scores = dict[tuple[str, str], dict[str, Any]]
+
+# The paper's Table "Quantitative Results on RDS dataset" (EPE px, bad-1/2/3 %).
+PAPER_RDS = (
+    ("DICC (paper)", "RDS, fine-tuned 200 epochs", (1.02, 5.45, 3.59, 2.93)),
+    ("MADNet (paper)", "RDS, self-supervised adaptation", (51.21, 99.42, 98.84, 98.26)),
+)
+TRAINED_ON = {"rds": "RDS (random dots)", "photo": "photo texture", "nothing": "nothing (no "
+              "learning)", "unknown": "unknown"}
+SWEEP_METRICS = {"epe": "EPE (px)", "bad_3": "bad-3 (%)"}
+# Training statistics that do not change what a frame looks like.
+LAYOUT_FIELDS = ("n", "test_fraction", "seed", "height", "width")
+
+
+def _value(score: dict | None, key: str, region: str = "all") -> float:
+    if score is None:
+        return math.nan
+    value = (score.get("pooled") or {}).get(region, {}).get(key)
+    return math.nan if value is None else float(value)
+
+
+def _num(value: float, digits: int = 2) -> str:
+    return f"{value:.{digits}f}" if math.isfinite(value) else "–"
+
+
+def _pair(score: dict | None) -> str:
+    """``EPE / bad-3`` of a score."""
+    return f"{_num(_value(score, 'epe'))} / {_num(_value(score, 'bad_3'), 1)}"
+
+
+def _trained(entry: Entry) -> str:
+    return TRAINED_ON.get(entry.trained_on, entry.trained_on)
+
+
+def _missing_note(entries: list[Entry]) -> str:
+    return " ".join(f"{e.spec}: {e.missing}." for e in entries if not e.available)
+
+
+def _cell_notes(plan: Plan, scores: Scores, domains) -> str:
+    notes = []
+    for domain in domains:
+        for entry in plan.available:
+            score = scores.get((entry.spec, domain.key)) or {}
+            for note in (score.get("note"), score.get("failed")):
+                if note:
+                    notes.append(f"{entry.spec} on {domain.label}: {note}.")
+    return " ".join(notes)
+
+
+def _frames(count: int) -> str:
+    return f"{count} frame" if count == 1 else f"{count} frames"
+
+
+def _describe(params) -> str:
+    return (f"{params.height}x{params.width} px, disparity {params.min_disp:g}-"
+            f"{params.max_disp:g} px, {params.texture} texture, {params.dot_size}-px dots, "
+            f"density {params.dot_density:g}, {params.dot_levels} grey levels")
+
+
+# ---------------------------------------------------------------------------- 1. RDS
+
+
+def rds_tables(plan: Plan, scores: Scores) -> Section:
+    """The paper's RDS table under protocol 1 (trained on RDS) and 2 (zero-shot)."""
+    reference = plan.reference
+    section = Section("1. Random-dot stereograms: the paper's table under both protocols")
+    section.add(Paragraph(
+        f"Test set: {reference.note}; frames of {_describe(plan.reference_params)}. Metrics "
+        "over every "
+        "pixel with ground truth (holes excluded; 'noc' also leaves out occluded pixels), "
+        "pooled over the frames: EPE in pixels, bad-t = percent of pixels with an error "
+        "above t pixels. Protocol 1 is the paper's (train on RDS, test on RDS); protocol 2 "
+        "trains on rdsgen's context-rich photo texture and tests on RDS without fine-tuning: "
+        "a network that matches transfers, one that maps context to disparity does not. SSD "
+        "and SGBM learn nothing and anchor both tables."
+    ))
+    columns = ["model", "trained on", "EPE", "bad-1", "bad-2", "bad-3", "EPE noc",
+               "bad-3 noc", "frames"]
+    first = [e for e in plan.entries if e.trained_on in ("rds", "nothing")]
+    second = [e for e in plan.entries if e.trained_on != "rds"]
+    for number, (title, entries) in enumerate(
+        (("Protocol 1: trained on RDS, tested on RDS", first),
+         ("Protocol 2: zero-shot, trained on the photo domain (or anything but RDS)", second)),
+        start=1,
+    ):
+        rows = []
+        if number == 1:
+            rows += [[name, where, *(f"{v:.2f}" for v in values), "", "", "200"]
+                     for name, where, values in PAPER_RDS]
+        for entry in entries:
+            if not entry.available:
+                rows.append([entry.spec, _trained(entry), "not available", *[""] * 6])
+                continue
+            score = scores.get((entry.spec, reference.key))
+            rows.append([entry.spec, _trained(entry),
+                         *(_num(_value(score, k)) for k in ("epe", "bad_1", "bad_2", "bad_3")),
+                         _num(_value(score, "epe", "noc")), _num(_value(score, "bad_3", "noc")),
+                         str((score or {}).get("evaluated", 0))])
+        notes = [_missing_note(entries), _training_mismatch(plan, entries),
+                 _cell_notes(plan, scores, [reference])]
+        section.add(Table(columns, rows, caption=title, note=" ".join(n for n in notes if n)))
+    return section
+
+
+def _training_mismatch(plan: Plan, entries: list[Entry]) -> str:
+    """Which RDS-trained models saw other statistics than the test set has."""
+    test = plan.reference_params.to_dict()
+    notes = []
+    for entry in entries:
+        if entry.trained_on != "rds" or not entry.train_params:
+            continue
+        changed = [f"{k}={entry.train_params.get(k)!r}" for k in test
+                   if k not in LAYOUT_FIELDS and entry.train_params.get(k) != test[k]]
+        if changed:
+            notes.append(f"{entry.spec} was trained on RDS with {', '.join(changed)}.")
+    return " ".join(notes)
+
+
+# ---------------------------------------------------------------------------- 2. cross-domain
+
+
+def _seen(entry: Entry, key: str) -> bool:
+    return (entry.trained_on, key) in (("rds", "rds"), ("photo", "photo"))
+
+
+def cross_domain(plan: Plan, scores: Scores) -> Section:
+    """Every model on every domain; the real-data columns again with the paper's metrics."""
+    section = Section("2. Cross-domain: models on data they never saw")
+    section.add(Paragraph(
+        "In the spirit of the paper's cross-dataset table: each model is scored, without any "
+        "fine-tuning, on RDS with other statistics (one property changed at a time, same "
+        "scenes), on rdsgen's photo texture and on real pairs. Cost-volume models and SGBM "
+        "search the disparity range of each domain with the same weights; a regression "
+        "network keeps the range it was trained with."
+    ))
+    domains = plan.table_domains
+    rows = []
+    for entry in plan.available:
+        cells = [_pair(scores.get((entry.spec, d.key))) + (" (own)" if _seen(entry, d.key) else "")
+                 for d in domains]
+        rows.append([entry.spec, _trained(entry), *cells])
+    described = " ".join(f"{d.label}: {d.note}." for d in domains)
+    notes = ["(own): the model's own training domain.", described,
+             _cell_notes(plan, scores, domains), _missing_note(plan.entries)]
+    section.add(Table(["model", "trained on", *(d.label for d in domains)], rows,
+                      caption="EPE (px) / bad-3 (%), all pixels with ground truth, pooled",
+                      note=" ".join(n for n in notes if n)))
+    keys = ("epe", "rmse", "bad_1", "bad_2", "bad_3", "bad_4", "d1", "a90")
+    for domain in plan.real:
+        rows = [[entry.spec, _trained(entry),
+                 *(_num(_value(scores.get((entry.spec, domain.key)), k)) for k in keys)]
+                for entry in plan.available]
+        section.add(Table(
+            ["model", "trained on", "EPE", "RMSE", "bad-1", "bad-2", "bad-3", "bad-4", "D1",
+             "A90"], rows, caption=f"{domain.label}: {domain.note}",
+            note="D1: percent of pixels with error > 3 px and > 5 % of the truth (KITTI); "
+                 "A90: the error that 90 % of the pixels stay within. '–': no ground truth.",
+        ))
+    return section
+
+
+# ---------------------------------------------------------------------------- 3. sweeps
+
+
+def robustness(plan: Plan, scores: Scores) -> Section:
+    """One line plot (EPE and bad-3) and one table per sweep axis."""
+    section = Section("3. Robustness sweeps")
+    frames = plan.config.sweep_frames
+    section.add(Paragraph(
+        f"Each point scores {_frames(frames)} of the test statistics ({_describe(plan.base)}) "
+        "with one property changed; the scenes are the same at every point, so only that "
+        "property moves the curve. Noise is added to each view independently; the contrast "
+        "ratio scales the right view about mid-grey; the vertical misalignment moves the "
+        "right view up by a sub-pixel amount (ground truth unchanged); correlation -1 makes "
+        "the right view's texture the negative of the left's, which a matcher should fail "
+        "on (human observers do)."
+    ))
+    for sweep, domains in plan.sweeps:
+        values = [d.vertical_shift if sweep.field is None else getattr(d.params, sweep.field)
+                  for d in domains]
+        series = {
+            entry.spec: {key: [_value(scores.get((entry.spec, d.key)), key) for d in domains]
+                         for key in SWEEP_METRICS}
+            for entry in plan.available
+        }
+        if series:
+            png = sweep_png(sweep.title, sweep.axis, values, series, SWEEP_METRICS)
+            section.add(Picture(f"sweep-{sweep.key}", png,
+                                f"{sweep.title}: error against {sweep.axis}"))
+        rows = [[entry.spec, *(_pair(scores.get((entry.spec, d.key))) for d in domains)]
+                for entry in plan.available]
+        section.add(Table([f"model / {sweep.key}", *(f"{v:g}" for v in values)], rows,
+                          caption=f"{sweep.title}: EPE (px) / bad-3 (%)",
+                          note=_cell_notes(plan, scores, domains)))
+    return section
+
+
+# ---------------------------------------------------------------------------- 4. pictures
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower() or "x"
+
+
+def pictures(plan: Plan, scorer: Scorer) -> Section:
+    """The paper's figures on the first frame of the RDS test set and of the first real
+    domain: left image (probed pixels marked), ground truth, and per model its prediction,
+    error and entropy maps; then the post-softmax cost curves at the two probed pixels."""
+    section = Section("4. Pictures")
+    section.add(Paragraph(
+        "As in the paper's figures. Errors are drawn up to 4 px; entropy of the matching "
+        "distribution softmax(-cost) in nats, from 0 (one candidate) to log D' (uniform): "
+        "dark is confident. Pixel A is textured, pixel B lies in an occlusion or a hole; "
+        "their curves show how sure each cost-volume model is there."
+    ))
+    for domain in [plan.reference, *plan.real[:1]]:
+        section.blocks += _picture_set(plan, scorer, domain)
+    return section
+
+
+def _picture_set(plan: Plan, scorer: Scorer, domain) -> list:
+    dataset = scorer.dataset(domain)
+    sample = dataset[0]
+    max_disp = dataset.max_disp
+    valid = to_numpy(sample["valid"]).astype(bool)
+    disp = to_numpy(sample["disp"]).astype(np.float32)
+    probes = pick_probes(sample)
+    stem = _slug(domain.key)
+    truth = Picture(f"{stem}-truth", visualize.disparity_png(np.where(valid, disp, np.nan),
+                                                              max_disp), "ground truth")
+    left = Picture(f"{stem}-left", marked_image_png(sample["left"], probes), "left image")
+    blocks: list = [Grid(["left image, pixels A and B marked", "ground truth (black: none)"],
+                         [(domain.label, [left, truth])],
+                         caption=f"{domain.label}, frame {sample['meta']['frame']}")]
+    rows, curves = [], {probe.label: {} for probe in probes}
+    for number, entry in enumerate(plan.available):
+        loaded, _ = entry.at(round_max_disp(max_disp))
+        try:
+            outputs, _ = infer(loaded, sample)
+        except UsageError as err:  # e.g. a pair smaller than the network accepts
+            rows.append((f"{entry.spec} (cannot run: {err})", [None, None, None]))
+            continue
+        pred = to_numpy(outputs["disp"][0]).astype(np.float32)
+        metrics = compute(pred, disp, valid, max_disp)
+        name = f"{stem}-m{number}-{_slug(entry.spec)}"
+        cells = [Picture(f"{name}-disp", visualize.disparity_png(pred, max_disp), "prediction"),
+                 Picture(f"{name}-error", visualize.error_png(pred, disp, valid), "error")
+                 if valid.any() else None]
+        if loaded.has_entropy:
+            top = math.log(loaded.model.num_candidates)
+            cells.append(Picture(f"{name}-entropy",
+                                 visualize.entropy_png(outputs["entropy"][0], top), "entropy"))
+            for probe in probes:
+                curves[probe.label][entry.spec] = matching_distribution(
+                    outputs, probe.y, probe.x, loaded.model.feature_stride)
+        else:
+            cells.append(None)
+        label = (f"{entry.spec} (EPE {_num(metrics['epe'])}, bad-3 "
+                 f"{_num(metrics['bad_3'], 1)} %)")
+        rows.append((label, cells))
+    if rows:
+        blocks.append(Grid(["prediction", "error", "entropy"], rows,
+                           empty="no cost volume or no ground truth"))
+    if any(curves.values()):
+        panels = [(p, curves[p.label], float(disp[p.y, p.x]) if valid[p.y, p.x] else None)
+                  for p in probes]
+        blocks.append(Picture(f"{stem}-curves", cost_curves_png(panels),
+                              "post-softmax cost curves softmax(-cost) over the candidates at "
+                              "pixels A and B (dashed: ground truth)"))
+    return blocks
+
+
+# ---------------------------------------------------------------------------- 5. resources
+
+
+def _mib(value) -> str:
+    return "–" if not value else f"{value / 2**20:.0f}"
+
+
+def resources(plan: Plan, scores: Scores) -> Section:
+    """Parameters, runtime per frame and peak memory, from the table evaluations."""
+    section = Section("5. Parameters, runtime and memory")
+    domains = [plan.reference, *plan.real[:1]]
+    sizes = {}
+    for domain in domains:
+        size = next((s["size"] for (_, key), s in scores.items()
+                     if key == domain.key and "size" in s), None)
+        sizes[domain.key] = "x".join(map(str, size)) if size else "?"
+    columns = ["model", "parameters",
+               *(f"ms/frame, {d.label} {sizes[d.key]}" for d in domains),
+               "peak memory (MiB)", "device"]
+    rows = []
+    for entry in plan.available:
+        own = [scores.get((entry.spec, d.key)) for d in domains]
+        own = [s if s and "runtime" in s else None for s in own]
+        runtimes = [_num(1e3 * s["runtime"]["median_s"], 1) if s else "–" for s in own]
+        memory = [s["memory"] for s in own if s]
+        cuda = max((m.get("peak_cuda_allocated_bytes") or 0 for m in memory), default=0)
+        rss = max((m.get("peak_rss_bytes") or 0 for m in memory), default=0)
+        peak = f"{_mib(cuda)} CUDA" if cuda else f"{_mib(rss)} RSS"
+        rows.append([entry.spec, f"{entry.parameters:,}", *runtimes, peak,
+                     str(entry.loaded.device)])
+    section.add(Table(columns, rows, note=(
+        "Runtime: median of the model call alone over the table's frames, after one warm-up "
+        "call, inputs already on the device (as dicc eval measures it). Peak memory: CUDA "
+        "allocations on a GPU; on the CPU the resident set of the whole process during the "
+        "evaluation (it includes Python, torch and the data), so compare models by its "
+        "differences. Timings from a busy machine are indicative only."
+    )))
+    return section
+
+
+# ---------------------------------------------------------------------------- preamble
+
+
+def _duration(seconds: float) -> str:
+    minutes, rest = divmod(round(seconds), 60)
+    return f"{minutes} min {rest} s" if minutes else f"{seconds:.1f} s"
+
+
+def preamble(plan: Plan, env: dict[str, Any], seconds: float, timings: dict[str, float],
+             reused: int) -> list:
+    """How long the report took, its settings, and the models it covers."""
+    config = plan.config
+    parts = ", ".join(f"{name} {_duration(t)}" for name, t in timings.items())
+    mode = ("Quick mode: few and small frames and few sweep points, for CI and a first look; "
+            "numbers are indicative only. " if config.quick else "")
+    reuse = f" {reused} evaluation(s) were reused from an earlier run (--resume)." if reused else ""
+    text = (f"{mode}Made in {_duration(seconds)} ({parts}) on {env['created']} by dicc "
+            f"{env['dicc_version']} with torch {env['torch_version']} on {env['device']}"
+            f" ({env.get('gpu') or str(env['torch_threads']) + ' CPU threads'}).{reuse} "
+            "It trains nothing: it scores the models below.")
+    settings = [
+        ("models", " ".join(config.models) or "default: every shipped checkpoint + ssd + sgbm"),
+        ("RDS test set", plan.reference.note),
+        ("frames per table domain", str(config.frames)),
+        ("frames per sweep point, points per axis",
+         f"{config.sweep_frames}, {config.sweep_points}"),
+        ("generated frame size", f"{plan.base.height}x{plan.base.width}"),
+        ("real pairs downscaled by", str(config.real_scale)),
+        ("extra benchmarks", " ".join(config.data) or "none"),
+        ("seed of the generated frames", str(config.seed)),
+    ]
+    models = []
+    for entry in plan.entries:
+        if entry.available and entry.loaded.checkpoint is not None:
+            status = f"{entry.loaded.source}, trained for disparities up to " \
+                     f"{entry.loaded.max_disp} px"
+        elif entry.available:
+            status = "no weights: searches the disparity range of each domain"
+        else:
+            status = f"not available ({entry.missing})"
+        models.append([entry.spec, _trained(entry), status])
+    return [Paragraph(text),
+            Table(["setting", "value"], [list(s) for s in settings], caption="Settings"),
+            Table(["model", "trained on", "status"], models, caption="Models")]

@@ -1,0 +1,39 @@
+"""`dicc info`: the parameter table per model and part."""
+
+import subprocess
+import sys
+
+from dicc.cli import main
+
+
+def test_info_lists_every_model_and_part(capsys):
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert lines[0].split() == ["model", "part", "parameters", "paper", "vs", "paper"]
+    assert "dicc           total         1,668,402  1.70M     -1.9%" in lines
+    assert any(line.split()[:3] == ["matching", "3,785,281", "3.84M"] for line in lines)
+    for name in ("dicc-norefine", "dicc-refine", "dicc-warp", "ssd", "regression"):
+        assert any(line.startswith(name + " ") for line in lines), name
+
+
+def test_info_markdown_for_some_models(capsys):
+    assert main(["info", "--markdown", "baseline3d"]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        "| model | part | parameters | paper | vs paper |",
+        "|---|---|---:|---:|---:|",
+        "| baseline3d | total | 4,216,065 | 4.26M | -1.0% |",
+        "|  | feature | 430,784 |  |  |",
+        "|  | matching | 3,785,281 | 3.84M | -1.4% |",
+    ]
+
+
+def test_info_usage_errors_exit_2_with_one_line():
+    result = subprocess.run(
+        [sys.executable, "-m", "dicc", "info", "nosuchnet"], capture_output=True, text=True
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "dicc info: error: unknown model 'nosuchnet': choose one of dicc, dicc-norefine, "
+        "dicc-refine, dicc-warp, baseline3d, ssd, regression, sgbm"
+    ]

@@ -1,0 +1,173 @@
+"""Checkpoints: round trip from the sidecar alone, atomic writes, fine-tuning, shipped names."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+import dicc
+from dicc.errors import UsageError
+from dicc.hub import checkpoint
+
+
+def _pair(height: int = 48, width: int = 72):
+    generator = torch.Generator().manual_seed(0)
+    return (torch.rand(1, 3, height, width, generator=generator),
+            torch.rand(1, 3, height, width, generator=generator))
+
+
+def test_round_trip_rebuilds_the_model_from_the_sidecar_alone(tmp_path):
+    torch.manual_seed(1)
+    model = dicc.build_model("dicc-warp", max_disp=24, matching_mode="chunked", chunk_size=3)
+    model.eval()
+    with torch.no_grad():
+        for buffer in model.buffers():  # non-default batch-norm statistics must survive too
+            if buffer.is_floating_point():
+                buffer.uniform_(0.5, 1.5)
+    checkpoint.save_checkpoint(model, tmp_path / "ck", step=7, metrics={"epe": 1.5},
+                               config={"lr": 1e-3}, dataset={"spec": "x.h5"})
+    sidecar = json.loads((tmp_path / "ck.json").read_text())
+    assert sidecar["model"] == "dicc-warp" and sidecar["step"] == 7
+    assert sidecar["options"]["chunk_size"] == 3 and sidecar["options"]["max_disp"] == 24
+    assert sidecar["dicc_version"] == dicc.__version__ and sidecar["dataset"]["spec"] == "x.h5"
+
+    loaded = dicc.load_checkpoint(tmp_path / "ck.safetensors")  # no architecture flags given
+    assert loaded.config == model.config and not loaded.training
+    left, right = _pair()
+    with torch.no_grad():
+        assert torch.equal(loaded(left, right)["disp"], model(left, right)["disp"])
+    # The stem, the sidecar and the run folder name the same checkpoint.
+    for name in (tmp_path / "ck", tmp_path / "ck.json"):
+        assert dicc.load_checkpoint(name).config == model.config
+
+
+def test_run_folder_prefers_best_over_last(tmp_path):
+    a = dicc.build_model("dicc-norefine", max_disp=12)
+    b = dicc.build_model("baseline3d", max_disp=12)
+    checkpoint.save_checkpoint(a, tmp_path / "last")
+    assert checkpoint.read_sidecar(tmp_path)["model"] == "dicc-norefine"
+    checkpoint.save_checkpoint(b, tmp_path / "best")
+    assert checkpoint.read_sidecar(tmp_path)["model"] == "baseline3d"
+
+
+def test_fp16_weights_load_into_a_float_model(tmp_path):
+    model = dicc.build_model("regression", max_disp=12)
+    checkpoint.save_checkpoint(model, tmp_path / "half", dtype=torch.float16)
+    stored = checkpoint.read_weights(tmp_path / "half")
+    assert {v.dtype for v in stored.values() if v.is_floating_point()} == {torch.float16}
+    loaded = dicc.load_checkpoint(tmp_path / "half")
+    for (key, ours), theirs in zip(model.state_dict().items(), loaded.state_dict().values(),
+                                   strict=True):
+        assert theirs.dtype == ours.dtype, key
+        if ours.is_floating_point():
+            torch.testing.assert_close(theirs, ours, atol=2e-3, rtol=1e-3)
+
+
+def test_a_failed_write_keeps_the_old_checkpoint(tmp_path, monkeypatch):
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    checkpoint.save_checkpoint(model, tmp_path / "last", step=1)
+    before = (tmp_path / "last.safetensors").read_bytes()
+
+    def broken_replace(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    with torch.no_grad():
+        next(model.parameters()).add_(1.0)
+    with pytest.raises(OSError):
+        checkpoint.save_checkpoint(model, tmp_path / "last", step=2)
+    monkeypatch.undo()
+    assert (tmp_path / "last.safetensors").read_bytes() == before
+    assert checkpoint.read_sidecar(tmp_path / "last")["step"] == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.json", "last.safetensors"]
+
+
+def test_non_finite_weights_are_never_saved(tmp_path):
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    checkpoint.save_checkpoint(model, tmp_path / "last", step=1)
+    with torch.no_grad():
+        next(model.parameters())[0] = float("nan")
+    with pytest.raises(ValueError, match="NaN or inf"):
+        checkpoint.save_checkpoint(model, tmp_path / "last", step=2)
+    assert checkpoint.read_sidecar(tmp_path / "last")["step"] == 1
+
+
+def test_init_names_the_tensors_that_disagree(tmp_path):
+    checkpoint.save_checkpoint(dicc.build_model("baseline3d", max_disp=12), tmp_path / "b3d")
+    target = dicc.build_model("dicc", max_disp=12)
+    with pytest.raises(UsageError) as err:
+        checkpoint.init_from(target, str(tmp_path / "b3d"))
+    message = str(err.value)
+    assert "\n" not in message and "(baseline3d) does not fit model dicc" in message
+    assert "shape differs: matching." in message and "missing: refine." in message
+    assert re.search(r"and \d+ more", message)  # a long list is cut to keep one line
+
+
+def test_init_across_max_disp(tmp_path):
+    source = dicc.build_model("dicc", max_disp=12)
+    checkpoint.save_checkpoint(source, tmp_path / "src")
+    wider = dicc.build_model("dicc", max_disp=48)  # DICC's weights do not depend on the range
+    assert "initialised" in checkpoint.init_from(wider, str(tmp_path / "src"))
+    for a, b in zip(wider.state_dict().values(), source.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_init_not_strict_loads_what_fits(tmp_path):
+    plain = dicc.build_model("dicc-norefine", max_disp=12)
+    checkpoint.save_checkpoint(plain, tmp_path / "plain")
+    with pytest.raises(UsageError, match="init_strict=false"):
+        checkpoint.init_from(dicc.build_model("dicc", max_disp=12), str(tmp_path / "plain"))
+    full = dicc.build_model("dicc", max_disp=12)
+    note = checkpoint.init_from(full, str(tmp_path / "plain"), strict=False)
+    assert "kept fresh" in note and "missing" in note
+    shared = plain.state_dict()
+    for key, value in full.state_dict().items():
+        if key in shared:
+            assert torch.equal(value, shared[key]), key
+
+
+def test_bad_checkpoints_are_usage_errors(tmp_path):
+    with pytest.raises(UsageError, match="no checkpoint at"):
+        dicc.load_checkpoint(tmp_path / "missing")
+    with pytest.raises(UsageError, match="holds no checkpoint"):
+        dicc.load_checkpoint(tmp_path)
+    (tmp_path / "junk.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(UsageError, match="not a readable safetensors"):
+        dicc.load_checkpoint(tmp_path / "junk")
+    save_file({"w": torch.zeros(2)}, str(tmp_path / "foreign.safetensors"))
+    with pytest.raises(UsageError, match="not written by dicc"):
+        dicc.load_checkpoint(tmp_path / "foreign")
+
+
+def test_load_pretrained_lists_what_is_shipped(monkeypatch, tmp_path):
+    with pytest.raises(UsageError, match="no pretrained checkpoint named 'nope'; available: "):
+        dicc.load_pretrained("nope")
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    checkpoint.save_checkpoint(model, tmp_path / "weights" / "dicc-test")
+    monkeypatch.setattr(checkpoint, "_weights_dir", lambda: tmp_path / "weights")
+    assert checkpoint.available_pretrained() == ["dicc-test"]
+    assert dicc.load_pretrained("dicc-test").config == model.config
+    with pytest.raises(UsageError, match="available: dicc-test"):
+        dicc.load_pretrained("dicc-rds")
+
+
+def test_resume_state_round_trips_with_weights_only(tmp_path):
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    optimizer = torch.optim.Adam(model.parameters())
+    model(*_pair())["disp"].mean().backward()
+    optimizer.step()
+    state = {"step": 3, "optimizer": optimizer.state_dict(), "rng": torch.get_rng_state(),
+             "best": {"metric": "epe", "value": 1.5, "step": 2}}
+    checkpoint.save_state(tmp_path / "s.state.pt", state)
+    loaded = checkpoint.load_state(tmp_path / "s.state.pt")
+    assert loaded["step"] == 3 and loaded["best"] == state["best"]
+    fresh = torch.optim.Adam(model.parameters())
+    fresh.load_state_dict(loaded["optimizer"])
+    (tmp_path / "evil.state.pt").write_bytes(b"garbage")
+    with pytest.raises(UsageError, match="cannot be read"):
+        checkpoint.load_state(tmp_path / "evil.state.pt")

@@ -1,0 +1,66 @@
+"""The shipped checkpoints (``pytest -m matching``): they load by name and still reach the
+accuracy measured when they were shipped, on fresh rdsgen frames they never saw (another seed
+than the training set's)."""
+
+import pytest
+import torch
+
+import dicc
+from dicc.evaluation import metrics
+from dicc.hub.checkpoint import available_pretrained
+from rdsgen import RDSParams, frame_seed, generate_frame
+
+pytestmark = pytest.mark.matching
+
+# Default rdsgen frames (256 x 512, 3-px dots, disparity 4..64), seed 2026 (training used 0),
+# and the same scenes in the photo-texture domain.
+DOMAINS = {"rds": RDSParams(seed=2026), "photo": RDSParams(seed=2026, texture="photo")}
+FRAMES = 4
+
+# Measured on these 4 frames when each checkpoint was shipped (pooled, non-hole pixels,
+# fp16 weights, fp32 inference). The margin absorbs BLAS/thread differences only; a change
+# that breaks a model moves these by far more.
+MEASURED = {
+    ("baseline3d-rds", "rds"): {"epe": 0.875, "bad_3": 4.590},
+    ("dicc-photo", "rds"): {"epe": 4.139, "bad_3": 39.272},
+    ("dicc-photo", "photo"): {"epe": 1.921, "bad_3": 13.912},
+    ("dicc-rds", "rds"): {"epe": 0.559, "bad_3": 2.736},
+    ("regression-photo", "rds"): {"epe": 10.275, "bad_3": 86.615},
+    ("regression-photo", "photo"): {"epe": 5.824, "bad_3": 60.751},
+    ("regression-rds", "rds"): {"epe": 2.105, "bad_3": 16.478},
+}
+MARGIN = {"epe": 0.05, "bad_3": 0.5}
+
+
+def _score(model: torch.nn.Module, domain: str) -> dict[str, float]:
+    params = DOMAINS[domain]
+    pooled = metrics.PooledMetrics()
+    for i in range(FRAMES):
+        frame = generate_frame(params, frame_seed(params.seed, i))
+        left, right = (
+            torch.from_numpy(frame[k]).float().div(255)[None, None] for k in ("left", "right")
+        )
+        with torch.no_grad():
+            disp = model(left, right)["disp"][0]
+        pooled.update(disp, frame["disp_left"], ~frame["hole_left"], max_disp=model.config.max_disp)
+    return pooled.result()
+
+
+def test_every_measured_checkpoint_is_shipped():
+    assert {name for name, _ in MEASURED} == set(available_pretrained())
+
+
+@pytest.mark.parametrize(("name", "domain"), sorted(MEASURED))
+def test_shipped_checkpoint_keeps_its_measured_accuracy(name, domain):
+    result = _score(dicc.load_pretrained(name).eval(), domain)
+    for key, value in MEASURED[name, domain].items():
+        assert abs(result[key] - value) <= MARGIN[key], (key, result[key], value)
+
+
+def test_dicc_rds_matches_fresh_random_dots():
+    assert _score(dicc.load_pretrained("dicc-rds").eval(), "rds")["bad_3"] < 10.0
+
+
+def test_unknown_pretrained_name_lists_the_shipped_ones():
+    with pytest.raises(ValueError, match="dicc-rds"):
+        dicc.load_pretrained("dicc-kitti")

@@ -1,0 +1,29 @@
+"""Every model at KITTI size (384 x 1280, max_disp 192) on the CPU, once (``-m slow``).
+
+Eval mode, no_grad, chunked matching. Baseline3D needs about 8 GB of memory here (its 4D
+volume alone is 64 channels x 64 shifts x 128 x 432 floats); DICC about 1.4 GB.
+"""
+
+import pytest
+import torch
+
+import dicc
+from dicc.models.registry import model_options
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("name", dicc.list_models())
+def test_kitti_size_forward(name):
+    options = {"matching_mode": "chunked"} if "matching_mode" in model_options(name) else {}
+    model = dicc.build_model(name, max_disp=192, **options).eval()
+    generator = torch.Generator().manual_seed(0)
+    left, right = (torch.rand(1, 3, 384, 1280, generator=generator) for _ in range(2))
+    with torch.no_grad():
+        out = model(left, right)
+    assert out["disp"].shape == out["disp_coarse"].shape == (1, 384, 1280)
+    if "cost" in out:
+        padded_width = -(-1280 // model.pad_multiple) * model.pad_multiple  # 1296 for DICC
+        assert out["cost"].shape == (1, 64, 128, padded_width // 3)
+        assert out["entropy"].shape == (1, 384, 1280)
+    assert all(torch.isfinite(value).all() for value in out.values())

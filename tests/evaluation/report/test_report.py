@@ -1,0 +1,270 @@
+"""``dicc report``: a quick report on a tiny configuration (SSD, SGBM, a fresh tiny DICC
+checkpoint, an unshipped model), its self-containment, its agreement with ``dicc eval``,
+resume, the pieces it is built from, bad input, and a headless-Chromium rendering."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+import dicc
+from dicc.cli import main
+from dicc.datasets import RDSDataset
+from dicc.evaluation.report.domains import SWEEPS, Downscaled, sweep_values
+from dicc.evaluation.report.figures import matching_distribution, pick_probes
+from dicc.evaluation.report.render import Document, Paragraph, Section, Table, to_html
+from dicc.evaluation.report.run import ReportConfig, run_report
+from dicc.evaluation.runner import EvalConfig, run_eval
+from dicc.hub.checkpoint import save_checkpoint
+from rdsgen import RDSParams
+from rdsgen.generate import write_dataset
+
+SECTIONS = ("1. Random-dot stereograms", "2. Cross-domain", "3. Robustness sweeps",
+            "4. Pictures", "5. Parameters, runtime and memory")
+TINY = RDSParams(height=64, width=96, max_disp=12.0, min_disp=2.0, max_objects=2)
+DATA_URI = re.compile(r"data:image/png;base64,[A-Za-z0-9+/=]+")
+
+
+def _tiny_checkpoint(folder: Path) -> Path:
+    model = dicc.build_model("dicc", max_disp=12)
+    save_checkpoint(model, folder / "tiny", dataset={"name": "rds", "params": TINY.to_dict()})
+    return folder / "tiny"
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory, unshipped_in_module):
+    """A quick report: SSD, SGBM, a fresh tiny DICC trained on nothing (its sidecar says
+    RDS, so it sets the test statistics), and a planned checkpoint that is not shipped."""
+    root = tmp_path_factory.mktemp("report")
+    checkpoint = _tiny_checkpoint(root)
+    out = root / "out"
+    argv = ["report", "--quick", "--out", str(out), "--cache", str(root / "cache"),
+            "--models", "ssd", "sgbm", str(checkpoint), unshipped_in_module,
+            "--frames", "1", "--sweep-frames", "1", "--sweep-points", "2", "--real-scale", "8",
+            # One thread: on a shared 2-core machine a second one mostly waits.
+            "--threads", "1"]
+    assert main(argv) == 0
+    return {"unshipped": unshipped_in_module, "out": out, "checkpoint": str(checkpoint),
+            "cache": root / "cache",
+            "json": json.loads((out / "report.json").read_text())}
+
+
+def _score(report, model: str, domain: str) -> dict:
+    return next(s for s in report["json"]["scores"]
+                if s["model_spec"] == model and s["domain_key"] == domain)
+
+
+def test_quick_report_writes_html_and_markdown_with_all_five_sections(report):
+    out = report["out"]
+    page, markdown = (out / "report.html").read_text(), (out / "report.md").read_text()
+    for title in SECTIONS:
+        assert f"<h2>{title}" in page and f"## {title}" in markdown
+    for text in (page, markdown):
+        # The paper's RDS rows, the unshipped model with how to get it, and how long it took.
+        assert "1.02" in text and "51.21" in text and "98.26" in text
+        assert report["unshipped"] in text and "not available" in text and "dicc train" in text
+        assert "Made in" in text and "Quick mode" in text
+    links = re.findall(r"\]\((report_files/[^)]+\.png)\)", markdown)
+    for link in links:
+        assert (out / link).read_bytes().startswith(b"\x89PNG")
+    # Every picture of the Markdown twin is also embedded in the page.
+    assert len(links) == len(DATA_URI.findall(page)) == len(set(links))
+    for sweep in SWEEPS:
+        assert f"report_files/sweep-{sweep.key}.png" in links
+    assert any(link.endswith("-curves.png") for link in links)
+    assert any(link.endswith("-entropy.png") for link in links)
+
+
+def test_html_refers_to_nothing_outside_itself(report):
+    page = (report["out"] / "report.html").read_text()
+    sources = re.findall(r'src="([^"]*)"', page)
+    assert sources and all(s.startswith("data:image/png;base64,") for s in sources)
+    rest = DATA_URI.sub("", page)
+    for needle in ("http", "href=", "url(", "@import", "<script", "<link"):
+        assert needle not in rest
+
+
+def test_tables_hold_what_dicc_eval_measures(report):
+    """The report's SSD score on the RDS test set is the runner's on the same frames."""
+    cache_files = list(report["cache"].glob("rds-*.h5"))
+    reference = next(p for p in cache_files
+                     if RDSDataset(p, split="train").params == {
+                         **TINY.to_dict(), "n": 1, "test_fraction": 0.0, "seed": 1000})
+    result = run_eval(EvalConfig(model="ssd", data=str(reference), split="train", limit=1))
+    ours = _score(report, "ssd", "rds")["pooled"]["all"]
+    assert ours["epe"] == pytest.approx(result.pooled["all"]["epe"], rel=1e-9)
+    assert ours["bad_3"] == pytest.approx(result.pooled["all"]["bad_3"], rel=1e-9)
+    markdown = (report["out"] / "report.md").read_text()
+    assert f"| ssd | nothing (no learning) | {ours['epe']:.2f} |" in markdown
+
+
+def test_sweeps_change_the_data_they_claim_to(report):
+    """Matching fails on anti-correlated dots and on a misaligned right view."""
+    for clean, broken in (("correlation=1", "correlation=-1"), ("vertical=0", "vertical=3")):
+        for model in ("ssd", "sgbm"):
+            before = _score(report, model, clean)["pooled"]["all"]["bad_3"]
+            after = _score(report, model, broken)["pooled"]["all"]["bad_3"]
+            assert after > before + 10, (model, clean, before, broken, after)
+
+
+def test_models_search_each_domains_range_and_the_checkpoint_sets_the_test_data(report):
+    scores = report["json"]
+    assert "training data of" in scores["reference"] and report["checkpoint"] in scores["reference"]
+    tiny = report["checkpoint"]
+    assert _score(report, tiny, "rds")["run_max_disp"] == 12
+    assert _score(report, tiny, "range")["run_max_disp"] == 18  # 12 * 1.5, beyond training
+    assert _score(report, "sgbm", "motorcycle")["run_max_disp"] == 27  # 216 / 8
+    models = {m["spec"]: m for m in scores["models"]}
+    assert models[report["unshipped"]]["missing"] and models[tiny]["trained_on"] == "rds"
+
+
+def test_resume_reuses_stored_evaluations_and_a_model_that_cannot_run_is_noted(tmp_path):
+    """At 1/16 size the Motorcycle pair (31x46) is smaller than DICC accepts (48 px): that
+    cell is noted, not fatal, and not stored, so that a resumed run tries it again."""
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    save_checkpoint(model, tmp_path / "small", dataset={"name": "rds", "params": TINY.to_dict()})
+    spec = str(tmp_path / "small")
+    config = ReportConfig.preset(
+        quick=True, out=str(tmp_path / "out"), cache=str(tmp_path / "cache"),
+        models=(spec, "sgbm"), frames=1, sweep_frames=1, sweep_points=2, real_scale=16,
+        threads=1)
+    first = run_report(config, log=lambda line: None)
+    markdown = (tmp_path / "out" / "report.md").read_text()
+    assert f"{spec} on motorcycle, 1/16 size: " in markdown
+    assert f"{spec} (cannot run: " in markdown
+    again = run_report(dataclasses.replace(config, resume=True), log=lambda line: None)
+    assert first.reused == 0 and again.reused == first.evaluations - 1
+
+
+# ---------------------------------------------------------------------------- pieces
+
+
+def test_matching_distribution_is_softmax_of_minus_cost_at_the_pixels_cell():
+    cost = torch.full((1, 5, 4, 6), 3.0)
+    cost[0, 2, 1, 2] = -3.0  # pixel (y, x) with y // 3 == 1, x // 3 == 2
+    disparity, probability = matching_distribution({"cost": cost}, 4, 7, stride=3)
+    assert disparity.tolist() == [0, 3, 6, 9, 12]
+    assert probability.sum() == pytest.approx(1.0, abs=1e-6)
+    assert int(np.argmax(probability)) == 2
+    _, flat = matching_distribution({"cost": cost}, 0, 0, stride=3)
+    assert np.allclose(flat, 0.2)
+
+
+def test_probes_are_one_textured_visible_pixel_and_one_in_an_occlusion_or_hole(rds_h5):
+    sample = RDSDataset(rds_h5, split="test")[0]
+    textured, hidden = pick_probes(sample)
+    assert bool(sample["noc"][textured.y, textured.x])
+    assert not bool(sample["noc"][hidden.y, hidden.x])
+    # Without occlusion or holes B falls back to the least textured pixel.
+    clear = {**sample, "valid": torch.ones_like(sample["valid"]),
+             "noc": torch.ones_like(sample["noc"])}
+    assert pick_probes(clear)[1].kind == "least textured"
+
+
+def test_downscaled_data_keeps_disparities_in_pixels_of_the_smaller_image(rds_h5):
+    base = RDSDataset(rds_h5, split="test")
+    small = Downscaled(base, 2)
+    sample, full = small[0], base[0]
+    assert sample["left"].shape == (3, 32, 48) and small.max_disp == base.max_disp / 2
+    valid = sample["valid"]
+    assert valid.any() and bool((sample["disp"][valid] < small.max_disp).all())
+    # Nearest sampling: each kept pixel is a full-resolution pixel, its disparity halved.
+    picked = full["disp"][::2, ::2][valid] / 2
+    assert torch.allclose(sample["disp"][valid], picked)
+
+
+def test_sweep_values_include_both_ends():
+    for sweep in SWEEPS:
+        values = sweep_values(sweep, 3)
+        assert values[0] == sweep.values[0] and values[-1] == sweep.values[-1]
+    assert sweep_values(SWEEPS[0], len(SWEEPS[0].values)) == SWEEPS[0].values
+
+
+def test_html_escapes_text_from_paths_and_names():
+    document = Document("t", [Paragraph('<script src="http://x">')],
+                        [Section("s", [Table(["<b>"], [['a|"b"']])])])
+    page = to_html(document)
+    assert "<script" not in page and "&lt;script" in page and "&lt;b&gt;" in page
+
+
+# ---------------------------------------------------------------------------- bad input
+
+
+def _fails(capsys, argv: list[str], *words: str) -> None:
+    assert main(["report", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("dicc report: error:") and len(err.splitlines()) == 1
+    for word in words:
+        assert word in err
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    base = ["--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"), "--quick"]
+    _fails(capsys, [*base, "--models", "nosuchmodel"], "nosuchmodel")
+    _fails(capsys, [*base, "--models", "ssd", "--data", "nosuchdata:/x"], "nosuchdata")
+    _fails(capsys, [*base, "--models", "ssd", "--sweep-points", "9"], "--sweep-points")
+    _fails(capsys, [*base, "--models", "ssd", "--height", "20"], "--height")
+    _fails(capsys, [*base, "--models", "ssd", "--width", "64"], "--width")
+    _fails(capsys, [*base, "--models", "ssd", "--threads", "-1"], "--threads")
+    _fails(capsys, [*base, "--models", "ssd", "--rds", str(tmp_path / "none.h5")], "none.h5")
+    empty = tmp_path / "empty.h5"
+    write_dataset(RDSParams(n=2, test_fraction=0.0, height=64, width=96, max_disp=12.0), empty)
+    _fails(capsys, [*base, "--models", "ssd", "--no-motorcycle", "--data", str(empty),
+                    "--data-split", "test"], "no frames")
+    pairs = tmp_path / "pairs"
+    pairs.mkdir()
+    for name in ("scene_left.png", "scene_right.png"):
+        (pairs / name).write_bytes(b"not an image")
+    _fails(capsys, [*base, "--models", "ssd", "--no-motorcycle", "--data", f"pairs:{pairs}"],
+           "scene_left.png")
+
+
+# ---------------------------------------------------------------------------- a real browser
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def _page_requests(browser: str, page: Path, folder: Path) -> tuple[bytes, list[str]]:
+    """Screenshot of ``page`` and the network requests the page itself made (read from
+    Chromium's net log: the browser's own background requests have no initiator)."""
+    shot, netlog = folder / "shot.png", folder / "netlog.json"
+    subprocess.run(
+        [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+         "--no-first-run", "--disable-background-networking", "--disable-component-update",
+         "--disable-sync", f"--user-data-dir={folder / 'profile'}", f"--log-net-log={netlog}",
+         f"--screenshot={shot}", "--window-size=1280,2000", page.as_uri()],
+        check=True, timeout=120, capture_output=True,
+    )
+    log = json.loads(netlog.read_text())
+    start = log["constants"]["logEventTypes"]["URL_REQUEST_START_JOB"]
+    requests = [event["params"]["url"] for event in log["events"]
+                if event["type"] == start and event.get("params", {}).get("url")
+                and event["params"].get("initiator") != "not an origin"]
+    return shot.read_bytes() if shot.is_file() else b"", requests
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium browser installed "
+                    "(Debian: apt-get install chromium); the HTML rendering test needs one")
+def test_report_renders_in_headless_chromium_without_network(report, tmp_path):
+    (tmp_path / "a").mkdir()
+    shot, requests = _page_requests(CHROMIUM, report["out"] / "report.html", tmp_path / "a")
+    assert len(shot) > 20_000
+    pixels = np.asarray(Image.open(io.BytesIO(shot)).convert("L"), dtype=np.float32)
+    assert pixels.shape == (2000, 1280) and pixels.std() > 10  # text, tables, pictures
+    assert [u for u in requests if not u.startswith(("file:", "data:"))] == []
+    # Negative control: a page with one external image is caught making a request.
+    control = tmp_path / "control.html"
+    control.write_text('<!DOCTYPE html><p>x</p><img src="http://127.0.0.1:9/x.png">')
+    (tmp_path / "b").mkdir()
+    _, requests = _page_requests(CHROMIUM, control, tmp_path / "b")
+    assert "http://127.0.0.1:9/x.png" in requests
