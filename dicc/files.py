@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import math
@@ -18,6 +19,30 @@ _UMASK = os.umask(0o022)
 os.umask(_UMASK)
 
 
+def check_target(path: str | Path, error: type[UsageError] = UsageError) -> Path:
+    """`path` if a file may be written there: a new path or an existing regular file.
+
+    Refuses (one line, `error`) a folder, a device node, a FIFO or a socket: replacing one by a
+    regular file would destroy it (as root, even /dev/null), and a name too long for the
+    temporary name beside it.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise error(f"{path} is a folder: name a file inside it, e.g. {path / 'out'}")
+    if path.exists() and not path.is_file():
+        raise error(f"{path} is not a regular file (a device, FIFO or socket): name a file")
+    limit = os.pathconf(path.parent if path.parent.is_dir() else ".", "PC_NAME_MAX")
+    if len(_temp_name(path).encode()) > limit:
+        raise error(f"file name {path.name[:40]}... is too long ({len(path.name)} characters): "
+                    f"use at most {limit - len(_temp_name(Path('')))}")
+    return path
+
+
+def _temp_name(path: Path) -> str:
+    # mkstemp adds 8 random characters to prefix + suffix
+    return f".{path.name}.XXXXXXXX.tmp"
+
+
 def atomic_write(
     path: str | Path,
     write: Callable[[io.BufferedWriter], None],
@@ -25,9 +50,11 @@ def atomic_write(
 ) -> Path:
     """Call ``write(file)`` on a temporary file beside `path`, then move it onto `path`.
 
-    Raises `error` (a UsageError) when the folder cannot be written; the old `path` stays as it was.
+    The file gets the mode the umask gives new files. Raises `error` (a UsageError) when the
+    folder cannot be written, the disk is full, or `path` is not a regular file or a new path
+    (see :func:`check_target`); the old `path` stays as it was and no temporary file is left.
     """
-    path = Path(path)
+    path = check_target(path, error)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -40,6 +67,12 @@ def atomic_write(
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        if err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):
+            raise error(f"cannot write {path}: {err.strerror}; free space or choose another "
+                        "folder") from None
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
