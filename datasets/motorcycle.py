@@ -38,6 +38,7 @@ class MotorcycleDataset(StereoDataset):
 
     def load(self, index: int) -> Sample:
         if self._arrays is None:
+            # scikit-image's data module is slow to import: only when the pair is read
             from skimage import data
 
             try:

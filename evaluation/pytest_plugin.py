@@ -68,9 +68,9 @@ def stereo_case(request: pytest.FixtureRequest) -> StereoCase:
     if key in PROJECT_MODELS:
         # Imported here, not at the top: pytest loads this plugin in every session of every
         # project that installs dicc-stereo, and only a run that uses it should pay for torch.
-        import torch
+        import torch  # (see above)
 
-        from dicc.models.registry import build_model
+        from dicc.models.registry import build_model  # (see above)
 
         name, options, violates = PROJECT_MODELS[key]
         torch.manual_seed(0)

@@ -170,7 +170,7 @@ def _rss(key: str) -> int | None:
 
 def _rusage_peak() -> int | None:
     try:
-        import resource
+        import resource  # POSIX only
     except ImportError:  # Windows
         return None
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

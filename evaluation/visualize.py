@@ -31,6 +31,7 @@ def render_map(
 ) -> bytes:
     """PNG bytes of an (H, W) map in colour map ``cmap`` over [vmin, vmax], with a colour bar
     titled ``label``; ``mask`` (H, W) bool marks the pixels to draw (others black)."""
+    # matplotlib takes a second to import: only when a picture is drawn
     from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

@@ -68,6 +68,8 @@ def command_line(config) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Here, not at the top: every subcommand's parser is built on each call, and only the one
+    # that runs should pay for importing torch and its code.
     import dataclasses
 
     from dicc.bench.report import text_report, update_markdown

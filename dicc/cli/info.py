@@ -41,6 +41,8 @@ class ParamRow:
 
 def parameter_rows(config: InfoConfig) -> list[ParamRow]:
     """One ``total`` row per model, then one row per direct submodule (its parts)."""
+    # Here, not at the top: every subcommand's parser is built on each call, and only the one
+    # that runs should pay for importing torch and its code.
     from dicc.models.layers import count_parameters
     from dicc.models.registry import build_model, list_models
 

@@ -100,6 +100,8 @@ def resolve(args: argparse.Namespace) -> TrainConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Here, not at the top: every subcommand's parser is built on each call, and only the one
+    # that runs should pay for importing torch and its code.
     from dicc.train.loop import TrainingDiverged, train
 
     cfg = resolve(args)

@@ -152,7 +152,7 @@ def export_onnx(config: ExportConfig) -> ExportResult:
 def _check(config: ExportConfig, model: nn.Module, outputs: tuple[str, ...], path: str,
            result: ExportResult) -> None:
     try:
-        import onnxruntime
+        import onnxruntime  # optional: the [onnx] extra
     except ImportError:
         result.check_skipped = "onnxruntime is not installed (pip install 'dicc-stereo[onnx]')"
         return

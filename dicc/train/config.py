@@ -241,7 +241,7 @@ def read_file(path: str | Path) -> dict[str, Any]:
             values = json.loads(text)
         elif suffix in (".yaml", ".yml"):
             try:
-                import yaml
+                import yaml  # optional: only YAML configs need PyYAML
             except ImportError:
                 raise UsageError(
                     f"{path}: YAML configs need PyYAML (pip install pyyaml), or use TOML"

@@ -28,7 +28,7 @@ TB_DIR = "tensorboard"
 def _summary_writer(folder: Path, purge_step: int | None):
     """A TensorBoard SummaryWriter, or (None, reason) when TensorBoard is not installed."""
     try:
-        from torch.utils.tensorboard import SummaryWriter
+        from torch.utils.tensorboard import SummaryWriter  # optional and slow to import
     except ImportError as err:
         return None, f"TensorBoard events off ({err.name or err} missing: pip install tensorboard)"
     return SummaryWriter(str(folder), purge_step=purge_step), ""

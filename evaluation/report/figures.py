@@ -37,6 +37,7 @@ class Probe:
 
 
 def _figure(width_px: float, height_px: float):
+    # matplotlib takes a second to import: only when a figure is drawn
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -1,0 +1,152 @@
+"""The house rules of docs/architecture.md, checked on the source: the import graph is a ladder.
+
+Every module belongs to a room; a room imports only rooms below it (imports inside functions
+count), rooms on one rung never import each other, and the few imports written inside
+functions say why beside them.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+# source folder -> the package it is installed as (pyproject.toml's package-dir)
+PACKAGES = {"rdsgen": "rdsgen", "dicc": "dicc", "datasets": "dicc.datasets",
+            "evaluation": "dicc.evaluation"}
+# room -> rung; a room may import only rooms on lower rungs (and itself)
+RUNGS = {
+    "rdsgen": 0,
+    "dicc": 1,  # the core: errors, files, devices, and the lazy facade dicc/__init__.py
+    "dicc.models": 2,
+    "dicc.datasets": 2,
+    "dicc.hub": 3,
+    "dicc.evaluation": 4,
+    "dicc.train": 5,
+    "dicc.bench": 5,
+    "dicc.cli": 6,
+}
+MAX_TOP_LEVEL_MODULES = 12
+MAX_FUNCTION_IMPORTS = 30
+MAX_CLASS_LINES = 200
+
+
+def _modules() -> dict[str, Path]:
+    found = {}
+    for folder, package in PACKAGES.items():
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            parts = list(path.relative_to(ROOT / folder).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            found[".".join([package, *parts])] = path
+    return found
+
+
+MODULES = _modules()
+
+
+def room_of(module: str) -> str | None:
+    """The room of a dotted module name of this project (None for third-party modules)."""
+    if module == "dicc.__main__":
+        return "dicc.cli"  # `python -m dicc` is the command line
+    rooms = [r for r in RUNGS if module == r or module.startswith(r + ".")]
+    return max(rooms, key=len) if rooms else None
+
+
+def _imports(path: Path) -> list[tuple[str, int, bool]]:
+    """(imported module, line, inside a function) of every import statement in `path`."""
+    tree = ast.parse(path.read_text(), str(path))
+    found = []
+
+    def visit(node: ast.AST, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            inner = in_function or isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef)
+            if isinstance(child, ast.Import):
+                found.extend((alias.name, child.lineno, in_function) for alias in child.names)
+            elif isinstance(child, ast.ImportFrom) and child.module and not child.level:
+                # `from dicc import x` may name a submodule x: count the submodule
+                for alias in child.names:
+                    sub = f"{child.module}.{alias.name}"
+                    found.append((sub if sub in MODULES else child.module, child.lineno,
+                                  in_function))
+            visit(child, inner)
+
+    visit(tree, False)
+    return found
+
+
+def _edges() -> list[tuple[str, str, str, int, bool]]:
+    """(importer room, imported room, importer file, line, inside a function)."""
+    edges = []
+    for module, path in MODULES.items():
+        source = room_of(module)
+        for target, line, in_function in _imports(path):
+            room = room_of(target)
+            if room is not None and room != source:
+                edges.append((source, room, str(path.relative_to(ROOT)), line, in_function))
+    return edges
+
+
+def test_every_module_is_in_a_room():
+    assert all(room_of(m) for m in MODULES), [m for m in MODULES if not room_of(m)]
+
+
+def test_imports_only_go_down_the_ladder():
+    wrong = [f"{file}:{line} ({source} imports {room})"
+             for source, room, file, line, _ in _edges() if RUNGS[room] >= RUNGS[source]]
+    assert not wrong, "imports up or across the ladder:\n" + "\n".join(wrong)
+
+
+def test_rdsgen_stands_alone():
+    assert not [e for e in _edges() if e[0] == "rdsgen"]
+
+
+def test_the_ladder_check_catches_an_upward_import(tmp_path):
+    # The check itself must be able to fail: a models file that imports the hub is caught.
+    path = tmp_path / "m.py"
+    path.write_text("def f():\n    from dicc.hub import checkpoint\n")
+    (target, _, in_function), = _imports(path)
+    assert room_of(target) == "dicc.hub" and in_function
+    assert RUNGS[room_of(target)] >= RUNGS[room_of("dicc.models.m")]
+
+
+def _explained(lines: list[str], line: int) -> bool:
+    """Whether the import on 1-based `line` has a comment on it or above its block of imports
+    (the import lines, blank lines and comments right above it)."""
+    index = line - 1
+    while index >= 0:
+        text = lines[index].strip()
+        if "#" in text:
+            return True
+        if index != line - 1 and text and not text.startswith(("import ", "from ")):
+            return False
+        index -= 1
+    return False
+
+
+def test_few_imports_inside_functions_each_with_its_reason():
+    inside = []
+    for path in MODULES.values():
+        lines = path.read_text().splitlines()
+        for _, line, in_function in _imports(path):
+            if in_function:
+                inside.append((f"{path.relative_to(ROOT)}:{line}", _explained(lines, line)))
+    unexplained = sorted({where for where, explained in inside if not explained})
+    assert not unexplained, "imports inside functions without a reason beside them: " + \
+        ", ".join(unexplained)
+    assert len({where for where, _ in inside}) <= MAX_FUNCTION_IMPORTS
+
+
+def test_at_most_twelve_modules_lie_directly_in_dicc():
+    top = [p.name for p in (ROOT / "dicc").glob("*.py")]
+    assert len(top) <= MAX_TOP_LEVEL_MODULES, top
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_class_is_longer_than_200_lines(module):
+    tree = ast.parse(MODULES[module].read_text())
+    sizes = [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(tree)
+             if isinstance(node, ast.ClassDef)]
+    assert not [(name, lines) for name, lines in sizes if lines > MAX_CLASS_LINES]
