@@ -1,13 +1,20 @@
-"""Turn the ``--model NAME_OR_CKPT`` of ``dicc eval`` / ``dicc predict`` into a ready model.
-
-Resolution order (a name wins over a file of that name: write ``./NAME`` for the file):
+"""Turn the ``--model SPEC`` of every tool (eval, predict, report, bench, the suites) into a
+ready model. The same specs work everywhere:
 
 1. a pretrained name (:data:`PRETRAINED`, or any checkpoint shipped in ``dicc/weights``):
    ``dicc.load_pretrained``;
 2. a registry name (``dicc.build_model``) with fresh weights. Only models without learnable
    parameters (``ssd``, ``sgbm``) mean anything untrained, so the others are refused unless
    ``allow_untrained`` is set;
-3. anything else is a checkpoint path or a run folder (``dicc.load_checkpoint``).
+3. an existing file or folder: a TorchScript file, an ONNX file, or a checkpoint / run folder
+   (``dicc.load_checkpoint``);
+4. ``package.module:factory[?k=v&...]``: a user's network (:mod:`dicc.hub.sources`);
+5. anything else with a ``/`` or a checkpoint suffix is a checkpoint path (its error says
+   what is missing).
+
+A name wins over a file of that name: write ``./NAME`` for the file. User networks are put
+behind :class:`dicc.hub.adapter.StereoAdapter`; the project's models implement the interface
+themselves. Every tool calls ``loaded.model(left, right)`` the same way.
 """
 
 from __future__ import annotations
@@ -19,11 +26,20 @@ from typing import Any
 import torch
 
 from dicc.errors import UsageError
+from dicc.hub.adapter import StereoAdapter, probe_outputs
 from dicc.hub.checkpoint import (
     available_pretrained,
     load_checkpoint,
     pretrained_path,
     state_mismatch,
+)
+from dicc.hub.sources import (
+    ONNX_SUFFIX,
+    TORCHSCRIPT_SUFFIXES,
+    OnnxNetwork,
+    build_from_factory,
+    is_factory_spec,
+    load_torchscript,
 )
 from dicc.models.layers import count_parameters
 from dicc.models.registry import build_model, list_models, spec_of
@@ -49,8 +65,8 @@ class LoadedModel:
 
     model: Any
     spec: str  # what the user passed
-    name: str  # registry name
-    source: str  # checkpoint | pretrained | registry
+    name: str  # registry name, or the user network's spec / file name
+    source: str  # checkpoint | pretrained | registry | factory | torchscript | onnx
     max_disp: int
     device: torch.device
     config: dict[str, Any]
@@ -82,10 +98,38 @@ def resolve_model(
     if spec in list_models():
         return _from_registry(spec, max_disp or default_max_disp, device, allow_untrained)
     path = Path(spec).expanduser()
+    if path.is_file() and path.suffix.lower() == ONNX_SUFFIX:
+        return _from_network(spec, OnnxNetwork(path), "onnx", path.name, max_disp,
+                             default_max_disp, device)
+    if path.is_file() and path.suffix.lower() in TORCHSCRIPT_SUFFIXES:
+        return _from_network(spec, load_torchscript(path), "torchscript", path.name, max_disp,
+                             default_max_disp, device)
+    if not path.exists() and is_factory_spec(spec):
+        network = build_from_factory(spec, max_disp)
+        return _from_network(spec, network, "factory", spec, max_disp, default_max_disp, device)
     if not (path.exists() or path.suffix in CHECKPOINT_SUFFIXES or len(path.parts) > 1):
-        known = ", ".join([*list_models(), *PRETRAINED])
-        raise UsageError(f"unknown model {spec!r}: pass a checkpoint path or one of {known}")
+        raise UsageError(
+            f"unknown model {spec!r}: not a shipped name ({', '.join(PRETRAINED)}), not a "
+            f"registry name ({', '.join(list_models())}), not package.module:factory, and no "
+            "file or folder of that name (checkpoint, run folder, TorchScript or .onnx)"
+        )
     return _from_checkpoint(spec, spec, "checkpoint", max_disp, device)
+
+
+def _from_network(spec: str, network: Any, source: str, name: str, max_disp: int | None,
+                  default_max_disp: int, device: torch.device) -> LoadedModel:
+    """A user's network behind the adapter, in eval mode on ``device``."""
+    adapter = StereoAdapter(network, f"--model {spec}", max_disp or default_max_disp)
+    adapter = adapter.to(device).eval()
+    try:
+        has_entropy = "entropy" in probe_outputs(adapter, device)
+    except UsageError:
+        raise  # the network answers with something that is not a disparity: say so now
+    except Exception:  # noqa: BLE001 - a network that cannot run at the probe's size still loads
+        has_entropy = False
+    config = {"name": name, "spec": spec, "source": source, "max_disp": adapter.max_disp}
+    return LoadedModel(adapter, spec, name, source, adapter.max_disp, device, config,
+                       has_entropy)
 
 
 def _from_registry(

@@ -1,0 +1,139 @@
+"""Where a network outside the registry comes from: a Python factory, TorchScript or ONNX.
+
+- ``package.module:factory`` (the pytest plugin's convention, the one meaning of ``:``), with
+  keyword options as ``package.module:factory?k=v&k2=v2`` (values read as int, float, true /
+  false, else text). The factory is called with those options, plus ``max_disp`` when its
+  signature takes one and a range was asked for; it returns the network.
+- a TorchScript file (``.pt``, ``.pth``, ``.ts``, ``.jit``, ``.torchscript``), loaded with
+  ``torch.jit.load`` (a TorchScript archive, never a pickled Python object).
+- an ONNX file (``.onnx``), run with ONNX Runtime on the CPU (the ``[onnx]`` extra). Its first
+  two inputs are the left and right images, its first output the disparity (and an output
+  named ``entropy``, as ``dicc export`` writes, the entropy).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dicc.errors import UsageError
+
+TORCHSCRIPT_SUFFIXES = (".pt", ".pth", ".ts", ".jit", ".torchscript")
+ONNX_SUFFIX = ".onnx"
+_FACTORY = re.compile(r"([A-Za-z_][\w.]*):([A-Za-z_]\w*)(?:\?(.*))?")
+
+
+def is_factory_spec(spec: str) -> bool:
+    """Whether `spec` reads as ``package.module:factory[?k=v...]``."""
+    return bool(_FACTORY.fullmatch(spec))
+
+
+def parse_value(text: str) -> Any:
+    """An option value: int, float, true/false, else the text itself."""
+    for convert in (int, float):
+        try:
+            return convert(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(text.lower(), text)
+
+
+def parse_factory_spec(spec: str) -> tuple[str, str, dict[str, Any]]:
+    """``pkg.mod:factory?k=v&k2=v2`` -> (module, attribute, options)."""
+    match = _FACTORY.fullmatch(spec)
+    if not match:
+        raise UsageError(f"--model {spec!r}: expected package.module:factory[?key=value&...]")
+    module, attr, query = match.groups()
+    options = {}
+    for item in filter(None, (query or "").split("&")):
+        key, sep, value = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise UsageError(f"--model {spec!r}: options are key=value joined by &, got {item!r}")
+        options[key] = parse_value(value)
+    return module, attr, options
+
+
+def load_factory(spec: str) -> tuple[Any, dict[str, Any]]:
+    """The callable that ``spec`` names and the options to call it with."""
+    module_name, attr, options = parse_factory_spec(spec)
+    # A factory in the current folder (a user's own module) is found as `python -m` would.
+    if "" not in sys.path and str(Path.cwd()) not in sys.path:
+        sys.path.insert(0, str(Path.cwd()))
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise UsageError(f"--model {spec!r}: cannot import {module_name} ({err}); put it on "
+                         "PYTHONPATH or run from its folder") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise UsageError(f"--model {spec!r}: {module_name} has no callable {attr}")
+    return factory, options
+
+
+def build_from_factory(spec: str, max_disp: int | None) -> Any:
+    """Call the factory of ``spec`` with its options (and ``max_disp`` if it takes one)."""
+    factory, options = load_factory(spec)
+    try:
+        takes = inspect.signature(factory).parameters
+    except (TypeError, ValueError):  # builtins and C callables have no signature
+        takes = {}
+    if max_disp is not None and "max_disp" in takes and "max_disp" not in options:
+        options = {**options, "max_disp": max_disp}
+    try:
+        return factory(**options)
+    except TypeError as err:
+        raise UsageError(f"--model {spec!r}: calling {factory.__name__}(**{options}) failed: "
+                         f"{err}") from None
+
+
+def load_torchscript(path: Path) -> torch.jit.ScriptModule:
+    """A TorchScript archive (``torch.jit.save``), on the CPU."""
+    try:
+        return torch.jit.load(str(path), map_location="cpu")
+    except (RuntimeError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise UsageError(f"{path} is not a TorchScript archive ({first}): save it with "
+                         "torch.jit.save(torch.jit.script(net), path)") from None
+
+
+class OnnxNetwork:
+    """An ONNX graph run by ONNX Runtime: ``net(left, right)`` like a torch network."""
+
+    cpu_only = True
+
+    def __init__(self, path: Path) -> None:
+        try:
+            import onnxruntime  # optional: the [onnx] extra
+        except ImportError:
+            raise UsageError(f"{path}: ONNX models need onnxruntime: "
+                             "pip install 'dicc-stereo[onnx]'") from None
+        try:
+            self.session = onnxruntime.InferenceSession(
+                str(path), providers=["CPUExecutionProvider"])
+        except Exception as err:  # onnxruntime raises its own unrelated exception types
+            first = str(err).strip().splitlines()[0]
+            raise UsageError(f"{path} is not a loadable ONNX model ({first})") from None
+        inputs = self.session.get_inputs()
+        if len(inputs) < 2:
+            raise UsageError(f"{path}: an ONNX stereo model takes two inputs (left, right), "
+                             f"this one takes {len(inputs)}")
+        self.inputs = [i.name for i in inputs[:2]]
+        self.outputs = [o.name for o in self.session.get_outputs()]
+
+    def __call__(self, left: Tensor, right: Tensor) -> dict[str, Tensor]:
+        feed = {name: x.detach().float().cpu().numpy() for name, x in
+                zip(self.inputs, (left, right), strict=True)}
+        values = self.session.run(None, feed)
+        result = {"disp": torch.from_numpy(np.asarray(values[0])).to(left.device)}
+        for name, value in zip(self.outputs[1:], values[1:], strict=True):
+            if name in ("entropy", "cost"):
+                result[name] = torch.from_numpy(np.asarray(value)).to(left.device)
+        return result
