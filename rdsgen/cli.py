@@ -5,7 +5,8 @@
     rdsgen --merge p1.h5 p2.h5 p3.h5 p4.h5 --out rds.h5 [--copy]
 
 Every generation option is a field of RDSParams (same name, dashes for underscores). User
-mistakes print one line and exit with code 2.
+mistakes print one line and exit with code 2; a failure of the system (a full disk, a
+worker killed) prints one line and exits with code 1.
 """
 
 from __future__ import annotations
@@ -13,18 +14,20 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import errno
 import os
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from dicc.errors import UsageError
 from rdsgen.config import RDSParams
+from rdsgen.errors import UsageError
+from rdsgen.files import check_target
 from rdsgen.generate import Stopped, Summary, write_dataset
-from rdsgen.io import merge_shards
-from rdsgen.preview import write_preview
+from rdsgen.io import merge_shards, split_shard
 
 _TYPES = {"int": int, "float": float, "str": str}
 
@@ -34,6 +37,16 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message}; see rdsgen --help")
 
 
+class _Generation(argparse.Action):
+    """Store a generation option and note its flag in `given` (--merge refuses them: the
+    merged file takes every parameter from its shards)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        setattr(namespace, self.dest, values)
+        namespace.given = (*namespace.given, option_string)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="rdsgen", description=__doc__.splitlines()[0],
                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -41,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     for f in dataclasses.fields(RDSParams):
         gen.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_TYPES[f.type],
                          default=f.default, help=f.metadata["help"],
-                         choices=f.metadata.get("choices"))
+                         choices=f.metadata.get("choices"), action=_Generation)
+    parser.set_defaults(given=())
     run = parser.add_argument_group("output")
     run.add_argument("--out", type=Path, help="output file (default rds.h5, or rds-KofN.h5 "
                      "for --shard K/N)")
@@ -67,25 +81,25 @@ def _cpus() -> int:
 
 def parse_shard(spec: str) -> tuple[int, int]:
     """"K/N" -> (K, N) with 1 <= K <= N."""
-    try:
-        k, n = (int(v) for v in spec.split("/"))
-    except ValueError:
-        k = n = 0
-    if not 1 <= k <= n:
-        raise UsageError(f"--shard {spec} is not K/N with 1 <= K <= N; e.g. --shard 1/4")
-    return k, n
+    if (shard := split_shard(spec)) is None:
+        raise UsageError(f"--shard {spec!r} is not K/N with 1 <= K <= N; e.g. --shard 1/4")
+    return shard
 
 
-def _check_preview_path(path: Path | None) -> None:
+def _check_preview_path(path: Path | None, out: Path, inputs: Sequence[Path]) -> None:
     """Fail before a long run, not after it, when the preview cannot be written."""
     if path is None:
         return
+    check_target(path, force=True, flag="--preview")
+    if any(path.resolve() == p.resolve() for p in (out, *inputs)):
+        raise UsageError(f"--preview {path} would overwrite --out or a shard; choose another "
+                         "--preview")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise UsageError(f"cannot write --preview {path} ({err.strerror}); choose another "
                          "path") from err
-    if path.is_dir() or not os.access(path.parent, os.W_OK):
+    if not os.access(path.parent, os.W_OK):
         raise UsageError(f"cannot write --preview {path}; choose a writable file path")
 
 
@@ -119,27 +133,36 @@ class _SignalStop:
 
 
 def run(args: argparse.Namespace, stop: _SignalStop) -> int:
-    _check_preview_path(args.preview)
     if args.merge:
-        if args.shard:
+        if args.shard is not None:
             raise UsageError("--merge and --shard exclude each other; merge first, or "
                              "generate a shard")
+        if args.given:
+            raise UsageError(f"--merge takes every generation option from the shards; drop "
+                             f"{', '.join(dict.fromkeys(args.given))}")
         out = args.out or Path("rds.h5")
+        _check_preview_path(args.preview, out, args.merge)
         size = merge_shards(out, args.merge, copy=args.copy, force=args.force)
         print(f"merged {len(args.merge)} shards into {out}: {size} bytes")
     else:
+        if args.copy:
+            raise UsageError("--copy applies to --merge only; drop it, or merge shards with "
+                             "--merge SHARDS --copy")
         params = RDSParams(**{f.name: getattr(args, f.name)
                               for f in dataclasses.fields(RDSParams)})
         if args.workers < 1:
             raise UsageError(f"--workers {args.workers} must be at least 1")
-        shard = parse_shard(args.shard) if args.shard else None
+        shard = parse_shard(args.shard) if args.shard is not None else None
         out = args.out or Path(f"rds-{shard[0]}of{shard[1]}.h5" if shard else "rds.h5")
+        _check_preview_path(args.preview, out, ())
         with stop.polling():
             summary: Summary = write_dataset(
-                params, out, workers=min(args.workers, params.n), shard=shard,
-                force=args.force, progress=sys.stderr.isatty(), stop_signal=stop.pending)
+                params, out, workers=args.workers, shard=shard, force=args.force,
+                progress=sys.stderr.isatty(), stop_signal=stop.pending)
         print(summary.line())
     if args.preview:
+        from rdsgen.preview import write_preview  # matplotlib: seconds to import, rarely used
+
         write_preview(out, args.preview)
         print(f"preview: {args.preview}")
     return 0
@@ -160,9 +183,24 @@ def main(argv: list[str] | None = None) -> int:
         how = "interrupted" if stop.signum == signal.SIGINT else "terminated"
         print(f"rdsgen: {how}; unfinished output was removed", file=sys.stderr)
         return 128 + stop.signum
+    except BrokenProcessPool:
+        print("rdsgen: error: a worker process died (out of memory, or killed); unfinished "
+              "output was removed, run again with fewer --workers", file=sys.stderr)
+        return 1
+    except OSError as err:
+        print(f"rdsgen: error: {_system_error(err)}", file=sys.stderr)
+        return 1
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _system_error(err: OSError) -> str:
+    """One line for a failed read or write (h5py's messages span lines)."""
+    if err.errno == errno.ENOSPC:
+        return ("no space left on device; unfinished output was removed, free some space or "
+                "write --out and --preview on another disk")
+    return f"{' '.join(str(err).split())}; unfinished output was removed"
 
 
 if __name__ == "__main__":

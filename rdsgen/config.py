@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from dicc.errors import UsageError
+from rdsgen.errors import UsageError
 
 TEXTURES = ("dots", "photo")
 _TYPES = {"int": int, "float": float, "str": str}  # field annotations are strings here
@@ -122,7 +122,7 @@ def _validate(p: RDSParams) -> None:
     for name in ("test_fraction", "max_disp", "min_disp", "dot_density", "noise", "contrast",
                  "correlation", "max_slope"):
         _check(math.isfinite(getattr(p, name)), f"{_flag(name)} must be a finite number")
-    _check(p.n > 0, f"--n {p.n} must be positive; ask for at least one frame")
+    _check(0 < p.n < 2**63, f"--n {p.n} must be a frame count in [1, 2**63)")
     _check(0 <= p.seed < 2**63, f"--seed {p.seed} must be in [0, 2**63)")
     _check(0.0 <= p.test_fraction < 1.0, f"--test-fraction {p.test_fraction} must be in [0, 1)")
     _check(p.height >= 16 and p.width >= 16,

@@ -7,18 +7,35 @@ for any number of workers.
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import multiprocessing
+import os
+import shutil
 import signal
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
 
 from rdsgen.config import RDSParams
+from rdsgen.errors import UsageError
 from rdsgen.frame import frame_seed, generate_frame
 from rdsgen.io import DatasetWriter, encode_chunks, shard_range
+
+# A lower bound of the compressed size of a frame (measured: 0.66 B/px for default dots at
+# 512x1024, 2.3 for grey noisy 1-px dots) and of the memory that rendering one takes
+# (measured: 45 B/px per unit of supersampling): the run is refused only when it surely
+# cannot fit.
+DISK_BYTES_PER_PIXEL = 0.5
+RENDER_BYTES_PER_PIXEL = 40  # times params.supersample
+# HDF5 chunks are below 4 GiB, and a frame's float32 disparity map is one chunk.
+MAX_FRAME_PIXELS = 2**30 - 1
 
 
 @dataclass(frozen=True)
@@ -48,7 +65,9 @@ _worker_params: RDSParams | None = None
 
 
 def _init_worker(params: RDSParams) -> None:
-    # The parent alone handles Ctrl-C and SIGTERM, and ends the pool.
+    # Ctrl-C reaches the whole foreground process group: the parent alone stops the run and
+    # the pool. SIGTERM kills a worker quietly (default action), so that `kill -- -PGID`
+    # leaves no orphan; the parent then sees a broken pool instead of waiting for frames.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     global _worker_params
@@ -71,8 +90,60 @@ def _frames(params: RDSParams, indices: range, workers: int
         for i in indices:
             yield encoded_frame(params, i)
         return
-    with multiprocessing.get_context().Pool(workers, _init_worker, (params,)) as pool:
-        yield from pool.imap(_encoded_in_worker, indices, chunksize=4)
+    # A pool of futures: a dead worker breaks it (BrokenProcessPool) where
+    # multiprocessing.Pool would start another and wait forever for the lost frames. At most
+    # 2 frames per worker are in flight, which bounds the memory of the parent.
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(),
+                               initializer=_init_worker, initargs=(params,))
+    try:
+        todo = iter(indices)
+        pending: deque[Future] = deque(pool.submit(_encoded_in_worker, i)
+                                       for i in itertools.islice(todo, 2 * workers))
+        while pending:
+            frame = pending.popleft().result()
+            pending.extend(pool.submit(_encoded_in_worker, i) for i in itertools.islice(todo, 1))
+            yield frame
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _size(n: float) -> str:
+    """A byte count for people: 7.2e12 -> '6.55 TiB'."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024:
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} PiB"
+
+
+def _physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError):  # not known on this system
+        return None
+
+
+def check_resources(params: RDSParams, out: Path, frames: int, workers: int) -> None:
+    """Refuse (UsageError) a run of `frames` frames into `out` that cannot fit: a frame
+    larger than an HDF5 chunk, more disk than the folder of `out` has free, or more memory
+    (frame seeds, one frame per worker) than the machine has."""
+    pixels = params.height * params.width
+    if pixels > MAX_FRAME_PIXELS:
+        raise UsageError(f"frames of {params.height}x{params.width} do not fit one HDF5 chunk "
+                         f"(at most {MAX_FRAME_PIXELS} pixels); lower --height or --width")
+    folder = out.parent
+    while not os.path.exists(folder):  # made when the run starts
+        folder = folder.parent
+    disk, free = frames * pixels * DISK_BYTES_PER_PIXEL, shutil.disk_usage(folder).free
+    if disk > free:
+        raise UsageError(f"{frames} frames of {params.height}x{params.width} need at least "
+                         f"{_size(disk)} of disk, and {folder} has {_size(free)} free; lower "
+                         "--n, use --shard, or choose another --out")
+    memory = 8 * frames + workers * RENDER_BYTES_PER_PIXEL * params.supersample * pixels
+    if (total := _physical_memory()) is not None and memory > total:
+        raise UsageError(f"{frames} frames of {params.height}x{params.width} with {workers} "
+                         f"workers need at least {_size(memory)} of memory, and this machine "
+                         f"has {_size(total)}; lower --n, --workers or the frame size")
 
 
 def write_dataset(params: RDSParams, out: str | Path, *, workers: int = 1,
@@ -81,20 +152,30 @@ def write_dataset(params: RDSParams, out: str | Path, *, workers: int = 1,
                   stop_signal: Callable[[], int | None] = lambda: None) -> Summary:
     """Render the frames of `shard` (all frames if None) into `out`, atomically.
 
-    `stop_signal` is polled after every frame: a signal number it returns ends the run with
-    Stopped. A signal handler that raises can lose its exception when the signal lands in a
-    weakref callback or a finalizer (Python then only prints it), so the poll is what makes
-    Ctrl-C reliable.
+    `stop_signal` is polled after every frame, and when a worker dies: a signal number it
+    returns ends the run with Stopped. A signal handler that raises can lose its exception
+    when the signal lands in a weakref callback or a finalizer (Python then only prints it),
+    so the poll is what makes Ctrl-C reliable.
     """
     start = time.perf_counter()
     indices = shard_range(params.n, shard)
+    workers = max(1, min(workers, len(indices)))  # a shard can have no frames
+    check_resources(params, Path(out), len(indices), workers)
     with DatasetWriter(out, params, shard=shard, force=force) as writer:
         bar = tqdm(total=len(indices), unit="frame", disable=not progress, dynamic_ncols=True)
-        with bar:
-            for index, seed, chunks in _frames(params, indices, workers):
-                writer.write(index, chunks, seed)
-                bar.update()
+        # closing: the pool ends here, before the writer removes its file, not whenever the
+        # generator is collected.
+        with bar, contextlib.closing(_frames(params, indices, workers)) as frames:
+            try:
+                for index, seed, chunks in frames:
+                    writer.write(index, chunks, seed)
+                    bar.update()
+                    if (signum := stop_signal()) is not None:
+                        raise Stopped(signum)
+            except BrokenProcessPool:
+                # The signal that killed the workers (kill -- -PGID) reached us too.
                 if (signum := stop_signal()) is not None:
-                    raise Stopped(signum)
+                    raise Stopped(signum) from None
+                raise
         size = writer.commit()
     return Summary(Path(out), len(indices), time.perf_counter() - start, size)

@@ -4,7 +4,8 @@ Layout: groups ``train`` and ``test`` hold (N, H, W) datasets ``left``, ``right`
 ``disp_left``, ``disp_right`` (float32, pixels), ``occ_left``, ``occ_right``, ``hole_left``,
 ``hole_right`` (bool) and ``frame_seed`` (N,) int64. Train holds frame indices
 0..n_train-1, test the rest. Root attributes: ``params`` (RDSParams JSON), ``seed``,
-``version``; a shard file also has ``shard`` = "K/N".
+``version``; a shard file also has ``shard`` = "K/N", a linked merge ``links`` (see
+merge_shards).
 
 One frame per chunk, gzip level 1 (shuffled for float32). Chunks are compressed by the
 process that renders the frame and written with direct chunk writes, so compression runs in
@@ -13,8 +14,12 @@ parallel and the file does not depend on the number of workers.
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import hashlib
+import json
 import os
-import tempfile
+import re
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,9 +27,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from dicc.errors import UsageError
 from rdsgen import __version__
 from rdsgen.config import RDSParams
+from rdsgen.errors import UsageError
+from rdsgen.files import AtomicOutput
 from rdsgen.frame import FRAME_KEYS, generate_frame
 
 GROUPS = ("train", "test")
@@ -42,6 +48,15 @@ def shard_range(n: int, shard: tuple[int, int] | None) -> range:
         return range(n)
     k, parts = shard
     return range((k - 1) * n // parts, k * n // parts)
+
+
+def split_shard(spec: str) -> tuple[int, int] | None:
+    """"K/N" -> (K, N) when 1 <= K <= N, else None."""
+    try:
+        k, n = (int(v) for v in spec.split("/"))
+    except ValueError:
+        return None
+    return (k, n) if 1 <= k <= n else None
 
 
 def locate(params: RDSParams, index: int) -> tuple[str, int]:
@@ -63,50 +78,49 @@ def encode_chunks(frame: dict[str, np.ndarray]) -> dict[str, bytes]:
     return chunks
 
 
-class _AtomicFile:
-    """An HDF5 file written under a temporary name in the target folder and renamed onto
-    `path` by commit(). Leaving the `with` block without commit() (an exception, Ctrl-C,
-    SIGTERM turned into an exception) deletes the temporary file: `path` is never partial."""
+class _AtomicH5:
+    """An HDF5 file written through AtomicOutput: entered, it is the h5py.File of the
+    temporary file; commit() closes it and renames it onto `path`."""
 
     def __init__(self, path: str | Path, force: bool):
-        self.path = path = Path(path)
-        if path.is_dir():
-            raise UsageError(f"{path} is a directory; give a file name with --out")
-        if path.exists() and not force:
-            raise UsageError(f"{path} exists; pass --force to overwrite it or choose another --out")
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        except (FileExistsError, NotADirectoryError) as err:
-            raise UsageError(f"cannot write {path}: a part of {path.parent} is a file, not a "
-                             "folder; choose another --out") from err
-        except OSError as err:
-            raise UsageError(f"cannot write {path} ({err.strerror}); choose a writable --out") \
-                from err
-        os.close(fd)
-        self.tmp = Path(tmp)
+        self.output = AtomicOutput(path, force, "--out")
         self.file: h5py.File | None = None
 
     def __enter__(self) -> h5py.File:
+        self.output.__enter__()
         try:
-            self.file = h5py.File(self.tmp, "w")
+            self.file = h5py.File(self.output.tmp, "w")
         except BaseException:
-            self.tmp.unlink(missing_ok=True)
+            self.output.__exit__()
             raise
         return self.file
 
     def commit(self) -> int:
         """Close, rename onto the target and return its size in bytes."""
-        self.file.close()
-        self.file = None
-        os.replace(self.tmp, self.path)
-        return self.path.stat().st_size
+        file, self.file = self.file, None
+        try:
+            file.close()  # flushes the metadata, where a full disk can fail
+        except RuntimeError as err:
+            raise _close_error(err, self.output.path) from None
+        return self.output.commit()
 
     def __exit__(self, *exc: object) -> None:
-        if self.file is not None:
-            self.file.close()
-            self.file = None
-            self.tmp.unlink(missing_ok=True)
+        file, self.file = self.file, None
+        try:
+            if file is not None:
+                # The file is discarded: a failed flush (full disk) must neither skip the
+                # removal below nor hide the exception that brought us here.
+                with contextlib.suppress(Exception):
+                    file.close()
+        finally:
+            self.output.__exit__()
+
+
+def _close_error(err: RuntimeError, path: Path) -> OSError:
+    """h5py reports a failed flush on close as a RuntimeError with HDF5's errno in its text."""
+    found = re.search(r"errno = (\d+)", str(err))
+    code = int(found.group(1)) if found else errno.EIO
+    return OSError(code, f"{os.strerror(code)} while finishing {path}")
 
 
 def _write_header(f: h5py.File, params: RDSParams, shard: tuple[int, int] | None) -> None:
@@ -140,7 +154,7 @@ class DatasetWriter:
         self.params = params
         self.shard = shard
         self.indices = shard_range(params.n, shard)
-        self._atomic = _AtomicFile(path, force)
+        self._atomic = _AtomicH5(path, force)
         self._written = 0
 
     def __enter__(self) -> DatasetWriter:
@@ -193,16 +207,71 @@ class DatasetWriter:
 
 def _open_rds(path: str | Path) -> h5py.File:
     path = Path(path)
-    if not path.is_file():
+    if not os.path.isfile(path):
         raise UsageError(f"{path} does not exist; give the path of an rdsgen .h5 file")
     try:
         f = h5py.File(path, "r")
     except OSError as err:
         raise UsageError(f"{path} is not an HDF5 file ({err}); give an rdsgen .h5 file") from err
-    if "params" not in f.attrs:
+    try:
+        if "params" not in f.attrs:
+            raise UsageError(f"{path} has no 'params' attribute; it was not written by rdsgen")
+        _check_links(f, path)
+    except BaseException:
         f.close()
-        raise UsageError(f"{path} has no 'params' attribute; it was not written by rdsgen")
+        raise
     return f
+
+
+def check_links(path: str | Path) -> None:
+    """Raise UsageError unless every shard that rdsgen file `path` links (a merge without
+    --copy) is in place beside it and is the file it was merged from. The reading functions
+    here check this; readers that open rdsgen files with h5py themselves call it first."""
+    _open_rds(path).close()
+
+
+_FIX_LINKS = ("put the shards back as they were beside it, or make a self-contained file "
+              "with rdsgen --merge SHARDS --copy")
+
+
+def _check_links(f: h5py.File, path: Path) -> None:
+    """HDF5 reads zeros for a virtual dataset's missing source file and silently reads any
+    other file of the same name, so a linked merge is checked against its `links`: each
+    shard's path relative to the merged file and its fingerprint."""
+    links = f.attrs.get("links")
+    if links is None:
+        if any(f"{group}/left" in f and f[group]["left"].is_virtual for group in GROUPS):
+            raise UsageError(f"{path} links shards without fingerprints (an older rdsgen "
+                             f"merged it); merge the shards again, or with --copy")
+        return
+    try:
+        names = {link["file"]: link["fingerprint"] for link in json.loads(links)}
+    except (ValueError, TypeError, KeyError):
+        raise UsageError(f"{path} has a corrupt 'links' attribute; merge its shards "
+                         "again") from None
+    for name, fingerprint in names.items():
+        shard = path.parent / name
+        if not os.path.isfile(shard):
+            raise UsageError(f"{path} links the shard {shard}, which is missing; {_FIX_LINKS}")
+        try:
+            with h5py.File(shard, "r") as s:
+                found = _fingerprint(s)
+        except (OSError, KeyError):
+            found = None
+        if found != fingerprint:
+            raise UsageError(f"{path} links {shard}, which is not the shard it was merged "
+                             f"from; {_FIX_LINKS}")
+
+
+def _fingerprint(f: h5py.File) -> str:
+    """What identifies a shard, cheaply: its params, part K/N and frame seeds (each of its
+    frames is a function of those), as a SHA-256 hex digest."""
+    digest = hashlib.sha256()
+    for name in ("params", "shard"):
+        digest.update(str(f.attrs[name]).encode() + b"\0")
+    for group in GROUPS:
+        digest.update(np.asarray(f[group]["frame_seed"][()], "<i8").tobytes())
+    return digest.hexdigest()
 
 
 def read_params(path: str | Path) -> RDSParams:
@@ -225,53 +294,93 @@ def regenerate_frame(path: str | Path, split: str, index: int) -> dict[str, np.n
     return generate_frame(params, seed)
 
 
-def _read_shards(paths: Sequence[str | Path]) -> tuple[RDSParams, list[Path]]:
-    """Check that `paths` are all N shards of one data set; return its params and the paths
-    in shard order."""
-    found: dict[int, Path] = {}
-    params_json = parts = None
+def _check_shard(f: h5py.File, path: Path, params: RDSParams, shard: tuple[int, int]) -> None:
+    """Refuse a shard whose datasets do not have the shapes and types that merging reads."""
+    indices = shard_range(params.n, shard)
+    for group in GROUPS:
+        frames = len(_group_slice(params, indices, group))
+        for key, dtype in (*DTYPES.items(), ("frame_seed", np.int64)):
+            shape = (frames,) if key == "frame_seed" else (frames, params.height, params.width)
+            ds = f.get(f"{group}/{key}")
+            if not isinstance(ds, h5py.Dataset) or ds.shape != shape or ds.dtype != dtype:
+                raise UsageError(f"{path} has no {group}/{key} dataset of shape {shape}; it is "
+                                 f"not a complete shard, write it again with rdsgen --shard "
+                                 f"{shard[0]}/{shard[1]}")
+
+
+def _read_shards(paths: Sequence[str | Path]) -> tuple[RDSParams, list[tuple[Path, str]]]:
+    """Check that `paths` are all N shards of one data set; return its params and (path,
+    fingerprint) of each shard, in shard order."""
+    found: dict[int, tuple[Path, str]] = {}
+    params_json = params = parts = None
     for path in map(Path, paths):
         with _open_rds(path) as f:
             spec = f.attrs.get("shard")
             if spec is None:
                 raise UsageError(f"{path} is not a shard (no 'shard' attribute); "
                                  "merge only files written with --shard")
-            k, n = (int(v) for v in str(spec).split("/"))
+            if (shard := split_shard(str(spec))) is None:
+                raise UsageError(f"{path} has a corrupt 'shard' attribute {str(spec)!r}; "
+                                 "write that shard again with rdsgen --shard K/N")
+            k, n = shard
             if params_json is None:
                 params_json, parts = f.attrs["params"], n
+                params = RDSParams.from_json(params_json)
             elif f.attrs["params"] != params_json or n != parts:
                 raise UsageError(f"{path} belongs to another data set (different params or "
                                  "shard count); merge shards of one run only")
+            _check_shard(f, path, params, shard)
+            fingerprint = _fingerprint(f)
         if k in found:
-            raise UsageError(f"shards {found[k]} and {path} are both part {k}/{n}; "
+            raise UsageError(f"shards {found[k][0]} and {path} are both part {k}/{n}; "
                              "give each part once")
-        found[k] = path
+        found[k] = path, fingerprint
     missing = sorted(set(range(1, parts + 1)) - set(found))
     if missing:
         raise UsageError(f"shard part(s) {', '.join(map(str, missing))} of {parts} missing; "
                          "give all parts")
-    return RDSParams.from_json(params_json), [found[k] for k in sorted(found)]
+    return params, [found[k] for k in sorted(found)]
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist
+        return False
 
 
 def merge_shards(out: str | Path, shard_paths: Sequence[str | Path], copy: bool = False,
                  force: bool = False) -> int:
     """Present the shards of one data set as a single file at `out`; returns its size.
 
-    copy=False: HDF5 virtual datasets that point at the shards (by paths relative to `out`,
-    so the folder can move; the shards must stay). copy=True: a self-contained file whose
-    chunks are copied without recompression, byte-identical to a one-machine run.
+    copy=False: HDF5 virtual datasets that point at the shards by paths relative to `out`,
+    so the folder can move, the shards must stay; the root attribute ``links`` (JSON list of
+    {"file": relative path, "fingerprint": _fingerprint}) lets readers refuse missing or
+    replaced shards. copy=True: a self-contained file whose chunks are copied without
+    recompression, byte-identical to a one-machine run.
     """
-    params, paths = _read_shards(shard_paths)
+    out = Path(out)
+    for path in map(Path, shard_paths):
+        if _same_file(out, path):
+            raise UsageError(f"--out {out} is the shard {path}; merging onto a shard would "
+                             "destroy it, choose another --out")
+    params, shards = _read_shards(shard_paths)
+    paths = [path for path, _ in shards]
     if copy:
         with DatasetWriter(out, params, force=force) as writer:
             for k, path in enumerate(paths, start=1):
                 _copy_chunks(writer, params, path, shard_range(params.n, (k, len(paths))))
             return writer.commit()
-    atomic = _AtomicFile(out, force)
+    atomic = _AtomicH5(out, force)
     with atomic as f:
         _write_header(f, params, None)
+        folder = out.parent.resolve()
+        names = [os.path.relpath(path.resolve(), folder) for path in paths]
+        f.attrs["links"] = json.dumps([{"file": name, "fingerprint": fingerprint}
+                                       for name, (_, fingerprint) in zip(names, shards,
+                                                                         strict=True)])
         for group in GROUPS:
-            _link_group(f.create_group(group), group, params, paths, Path(out).parent)
+            _link_group(f.create_group(group), group, params, paths, names)
         return atomic.commit()
 
 
@@ -291,24 +400,23 @@ def _copy_chunks(writer: DatasetWriter, params: RDSParams, path: Path, indices: 
 
 
 def _link_group(g: h5py.Group, group: str, params: RDSParams, paths: list[Path],
-                folder: Path) -> None:
-    """Virtual datasets of `group` stacking the shards' parts in shard order."""
-    parts = [(path, len(_group_slice(params, shard_range(params.n, (k, len(paths))), group)))
-             for k, path in enumerate(paths, start=1)]
-    total = sum(m for _, m in parts)
+                names: list[str]) -> None:
+    """Virtual datasets of `group` stacking the shards' parts in shard order; `names` are
+    the shards' paths as the virtual datasets store them (relative to the merged file)."""
+    parts = [len(_group_slice(params, shard_range(params.n, (k, len(paths))), group))
+             for k in range(1, len(paths) + 1)]
     shape = (params.height, params.width)
     for key in FRAME_KEYS:
-        layout = h5py.VirtualLayout(shape=(total, *shape), dtype=DTYPES[key])
+        layout = h5py.VirtualLayout(shape=(sum(parts), *shape), dtype=DTYPES[key])
         start = 0
-        for path, m in parts:
+        for name, m in zip(names, parts, strict=True):
             if m:
-                source = os.path.relpath(path.resolve(), folder.resolve())
-                layout[start: start + m] = h5py.VirtualSource(source, f"{group}/{key}",
+                layout[start: start + m] = h5py.VirtualSource(name, f"{group}/{key}",
                                                               shape=(m, *shape))
                 start += m
         g.create_virtual_dataset(key, layout, fillvalue=0)
     seeds = []
-    for path, _ in parts:
+    for path in paths:
         with h5py.File(path, "r") as f:
             seeds.append(f[group]["frame_seed"][:])
     g.create_dataset("frame_seed", data=np.concatenate(seeds), track_times=False)

@@ -6,8 +6,6 @@ and the masks of each view (grey: visible in both views, red: occluded, black: h
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -16,6 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from rdsgen.files import AtomicOutput
 from rdsgen.io import read_params
 
 COLUMNS = ("left", "right", "disp_left", "disp_right", "masks left", "masks right")
@@ -54,15 +53,9 @@ def draw_frames(frames: Sequence[dict[str, np.ndarray]], png_path: str | Path,
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    png_path = Path(png_path)
-    fd, tmp = tempfile.mkstemp(dir=png_path.parent, prefix=f".{png_path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as out:
-            fig.savefig(out, format="png")
-        os.replace(tmp, png_path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with AtomicOutput(png_path, force=True, flag="--preview") as out:
+        fig.savefig(out.tmp, format="png")
+        out.commit()
 
 
 def write_preview(h5_path: str | Path, png_path: str | Path, count: int = 4) -> None:

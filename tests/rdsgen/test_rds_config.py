@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dicc.errors import UsageError
 from rdsgen import RDSParams
+from rdsgen.errors import UsageError
 
 
 def test_defaults_are_the_documented_cpu_friendly_ones():

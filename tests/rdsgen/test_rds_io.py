@@ -12,10 +12,10 @@ import pytest
 from rds_helpers import small_params
 
 import rdsgen.generate
-from dicc.errors import UsageError
 from rdsgen import FRAME_KEYS, RDSParams, frame_seed, generate_frame
+from rdsgen.errors import UsageError
 from rdsgen.generate import write_dataset
-from rdsgen.io import merge_shards, read_frame, read_params, regenerate_frame
+from rdsgen.io import check_links, merge_shards, read_frame, read_params, regenerate_frame
 
 PARAMS = small_params(n=7, test_fraction=0.3, seed=5)  # 5 train + 2 test
 
@@ -83,7 +83,9 @@ def _shards(tmp_path, parts=3):
 
 def _assert_same_data(a, b):
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        assert dict(fa.attrs) == dict(fb.attrs)
+        links = {"links"}  # what a linked merge adds
+        assert {k: v for k, v in fa.attrs.items() if k not in links} == \
+            {k: v for k, v in fb.attrs.items() if k not in links}
         for group in ("train", "test"):
             for key in (*FRAME_KEYS, "frame_seed"):
                 np.testing.assert_array_equal(fa[group][key][()], fb[group][key][()])
@@ -99,6 +101,38 @@ def test_shards_merged_virtually_read_like_a_one_machine_run(single, tmp_path):
     moved = tmp_path.parent / (tmp_path.name + "-moved")
     shutil.move(tmp_path, moved)
     _assert_same_data(moved / "merged.h5", single)
+
+
+def _read_first_frame(path):
+    return read_frame(path, "train", 0)
+
+
+@pytest.mark.parametrize("read", [check_links, read_params, _read_first_frame])
+def test_a_linked_merge_away_from_its_shards_is_refused(tmp_path, read):
+    """HDF5 would read zeros for the missing shards, or any other files of their names."""
+    merged = tmp_path / "here" / "merged.h5"
+    merge_shards(merged, _shards(tmp_path / "here"))
+    read(merged)
+    alone = tmp_path / "there" / "merged.h5"
+    alone.parent.mkdir()
+    shutil.copy(merged, alone)
+    with pytest.raises(UsageError, match=r"part1\.h5, which is missing; .*--copy") as err:
+        read(alone)
+    assert "\n" not in str(err.value)
+    other = RDSParams.from_dict({**PARAMS.to_dict(), "seed": 9})
+    for k in (1, 2, 3):  # the same names, another data set
+        write_dataset(other, alone.parent / f"part{k}.h5", shard=(k, 3))
+    with pytest.raises(UsageError, match=r"part1\.h5, which is not the shard it was merged"):
+        read(alone)
+
+
+def test_a_linked_merge_without_fingerprints_is_refused(tmp_path):
+    merged = tmp_path / "merged.h5"
+    merge_shards(merged, _shards(tmp_path))
+    with h5py.File(merged, "a") as f:
+        del f.attrs["links"]  # as merged by rdsgen before fingerprints
+    with pytest.raises(UsageError, match="without fingerprints"):
+        read_params(merged)
 
 
 def test_shards_merged_by_copy_are_byte_identical_to_a_one_machine_run(single, tmp_path):
@@ -123,7 +157,7 @@ def test_merge_refuses_incomplete_or_foreign_shards(single, tmp_path):
 
 
 def _no_leftovers(folder):
-    return [p.name for p in folder.iterdir() if p.name.endswith(".tmp")] == []
+    return [p.name for p in folder.iterdir() if p.suffix in (".tmp", ".lock")] == []
 
 
 @pytest.mark.parametrize("workers", [1, 2])
