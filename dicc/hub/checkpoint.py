@@ -36,13 +36,14 @@ from torch import nn
 from dicc import __version__
 from dicc.errors import UsageError
 from dicc.files import atomic_write, jsonable, write_json
-from dicc.models.registry import build_model, spec_of
+from dicc.models.registry import build_model, model_options, spec_of
 
 FORMAT = "dicc-checkpoint/1"
 WEIGHTS_SUFFIX = ".safetensors"
 SIDECAR_SUFFIX = ".json"
 STATE_SUFFIX = ".state.pt"
 _HEADER_KEY = "dicc"
+_DAMAGED = "the file is damaged or was not written by dicc: retrain, or use another checkpoint"
 
 
 # ---------------------------------------------------------------------------- model identity
@@ -123,13 +124,18 @@ def save_checkpoint(
 
 
 def read_sidecar(path: str | Path) -> dict[str, Any]:
-    """The metadata of checkpoint `path`: the copy in the weights header, else the .json."""
+    """The metadata of checkpoint `path`: the copy in the weights header, else the .json.
+
+    UsageError (one line) when neither can be read, or when its ``model`` is not a name or
+    its ``options`` not a JSON object.
+    """
     weights, sidecar = checkpoint_files(resolve(path))
     try:
         with safe_open(str(weights), framework="pt") as handle:
             header = (handle.metadata() or {}).get(_HEADER_KEY)
     except (OSError, SafetensorError) as err:
         raise UsageError(f"{weights} is not a readable safetensors file: {err}") from None
+    source = weights if header else sidecar
     try:
         data = json.loads(header) if header else json.loads(sidecar.read_text())
     except FileNotFoundError:
@@ -137,20 +143,44 @@ def read_sidecar(path: str | Path) -> dict[str, Any]:
             f"{weights} has no dicc metadata and no {sidecar.name} beside it; "
             "it was not written by dicc, so its model is unknown"
         ) from None
-    except json.JSONDecodeError as err:
-        raise UsageError(f"checkpoint metadata of {weights} is not valid JSON: {err}") from None
+    except OSError as err:
+        raise UsageError(f"cannot read {sidecar}: {err.strerror}") from None
+    except (ValueError, RecursionError) as err:  # JSONDecodeError, UnicodeDecodeError, nesting
+        raise UsageError(f"checkpoint metadata of {source} is not valid JSON: {err}") from None
     if not isinstance(data, dict) or "model" not in data:
-        raise UsageError(f"{sidecar} does not name a model; is it a dicc checkpoint?")
+        raise UsageError(f"{source} does not name a model; is it a dicc checkpoint?")
+    if not isinstance(data["model"], str):
+        raise UsageError(f"checkpoint metadata of {source}: model must be a registry name (a "
+                         f"string), got {_short(data['model'])}; {_DAMAGED}")
+    if not isinstance(data.get("options", {}), dict):
+        raise UsageError(f"checkpoint metadata of {source}: options must be a JSON object, got "
+                         f"{_short(data['options'])}; {_DAMAGED}")
     return data
 
 
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to `limit` characters, so that a crafted value keeps one line."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def read_weights(path: str | Path) -> dict[str, torch.Tensor]:
-    """The tensors of checkpoint `path`, on the CPU."""
+    """The tensors of checkpoint `path`, on the CPU.
+
+    A floating tensor holding NaN or inf is a UsageError naming the first one: such weights
+    only ever come from a diverged run or a damaged file, and would turn every prediction,
+    score and fine-tuning run into NaN far from the cause.
+    """
     weights, _ = checkpoint_files(resolve(path))
     try:
-        return load_safetensors_bytes(weights.read_bytes())
+        state = load_safetensors_bytes(weights.read_bytes())
     except (OSError, SafetensorError) as err:
         raise UsageError(f"{weights} is not a readable safetensors file: {err}") from None
+    for key, value in state.items():
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise UsageError(f"{weights}: tensor {key} holds NaN or inf (a diverged run or a "
+                             "damaged file): retrain it, or use another checkpoint")
+    return state
 
 
 def resolve(path: str | Path) -> Path:
@@ -175,16 +205,43 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> nn.
     is returned in eval mode on `device`, with the metadata as ``model.checkpoint_info``.
     """
     info = read_sidecar(path)
-    model = build_model(info["model"], **info.get("options", {}))
+    weights, _ = checkpoint_files(resolve(path))
+    model = _build(info["model"], info.get("options", {}), weights)
     state = read_weights(path)
     problems = state_mismatch(model, state)
     if problems:
         raise UsageError(
-            f"checkpoint {path} does not fit the model it names ({info['model']}): {problems}"
+            f"checkpoint {weights} does not fit the model it names ({info['model']}): "
+            f"{problems}; {_DAMAGED}"
         )
     model.load_state_dict(state)
     model.checkpoint_info = info
     return model.to(device).eval()
+
+
+def _build(name: str, options: dict[str, Any], weights: Path) -> nn.Module:
+    """``build_model(name, **options)`` from the header of `weights`; UsageError naming the
+    file when the header's model cannot be built (unknown name or option, an option of
+    another JSON type than its default, a value the model's config refuses)."""
+    try:
+        defaults = model_options(name)
+        for key, value in options.items():
+            if key in defaults and not _same_json_type(value, defaults[key]):
+                raise UsageError(f"option {key} must be {type(defaults[key]).__name__}, got "
+                                 f"{_short(value)}")
+        return build_model(name, **options)
+    except UsageError as err:
+        raise UsageError(f"checkpoint {weights} names a model that cannot be built: {err}; "
+                         f"{_DAMAGED}") from None
+
+
+def _same_json_type(value: Any, default: Any) -> bool:
+    """Whether `value` has the JSON type of `default` (an int is a float; a bool is neither)."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(default, bool) and isinstance(value, bool)
+    if isinstance(default, float):
+        return isinstance(value, int | float)
+    return isinstance(value, type(default))
 
 
 # ---------------------------------------------------------------------------- shipped weights
@@ -223,18 +280,40 @@ def load_pretrained(name: str, device: str | torch.device = "cpu") -> nn.Module:
 # ---------------------------------------------------------------------------- fine-tuning
 
 
+def _kind(tensor: torch.Tensor) -> str:
+    """What a tensor's values mean, whatever their width: float16 weights fit a float32 model,
+    integers do not."""
+    if tensor.is_floating_point():
+        return "float"
+    if tensor.is_complex():
+        return "complex"
+    return "bool" if tensor.dtype == torch.bool else "int"
+
+
+def _fits(own: torch.Tensor, theirs: torch.Tensor) -> bool:
+    """Whether `theirs` can replace model tensor `own`: same shape, same kind of dtype."""
+    return own.shape == theirs.shape and _kind(own) == _kind(theirs)
+
+
 def state_mismatch(model: nn.Module, state: dict[str, torch.Tensor], limit: int = 4) -> str:
     """One line naming the tensors where `state` and `model` disagree, or "" if they fit."""
     own = model.state_dict()
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]
+    shared = [k for k in own if k in state]
     shapes = [
         f"{k} (model {list(own[k].shape)}, checkpoint {list(state[k].shape)})"
-        for k in own
-        if k in state and own[k].shape != state[k].shape
+        for k in shared
+        if own[k].shape != state[k].shape
+    ]
+    dtypes = [
+        f"{k} (model {_dtype_name(own[k])}, checkpoint {_dtype_name(state[k])})"
+        for k in shared
+        if _kind(own[k]) != _kind(state[k])
     ]
     parts = []
-    groups = (("shape differs", shapes), ("missing", missing), ("unexpected", unexpected))
+    groups = (("shape differs", shapes), ("dtype differs", dtypes), ("missing", missing),
+              ("unexpected", unexpected))
     for label, keys in groups:
         if keys:
             more = f" and {len(keys) - limit} more" if len(keys) > limit else ""
@@ -242,11 +321,16 @@ def state_mismatch(model: nn.Module, state: dict[str, torch.Tensor], limit: int 
     return "; ".join(parts)
 
 
+def _dtype_name(tensor: torch.Tensor) -> str:
+    return str(tensor.dtype).replace("torch.", "")
+
+
 def init_from(model: nn.Module, source: str, strict: bool = True) -> str:
     """Load the weights of `source` (checkpoint path, run folder or shipped name) into `model`.
 
-    Strict: any tensor that is missing, unexpected or of another shape is a UsageError that
-    names them. Not strict: the tensors that fit are loaded and the rest keep their values.
+    Strict: any tensor that is missing, unexpected, of another shape or of another kind of
+    dtype (integers for floats) is a UsageError that names them; NaN or inf weights are
+    refused either way. Not strict: the tensors that fit are loaded and the rest keep their values.
     Returns a one-line note of what was loaded.
     """
     stem = pretrained_path(source) if source in available_pretrained() else resolve(source)
@@ -260,7 +344,7 @@ def init_from(model: nn.Module, source: str, strict: bool = True) -> str:
             "use a checkpoint of the same architecture, or set init_strict=false"
         )
     own = model.state_dict()
-    fitting = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    fitting = {k: v for k, v in state.items() if k in own and _fits(own[k], v)}
     if not fitting:
         raise UsageError(f"--init {source}: no tensor of it fits model {name}")
     model.load_state_dict(fitting, strict=False)

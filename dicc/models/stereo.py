@@ -32,6 +32,10 @@ from dicc.models.inputs import as_rgb, check_pair, model_dtype, pad_to_multiple
 from dicc.models.matching import MATCHING_MODES, match_candidates
 from dicc.models.projection import project, upsample
 
+# Far above any stereo benchmark's range (Middlebury full size: ~800 px). A larger value
+# comes from a typo or a crafted checkpoint, and the volumes it sizes would not fit in memory.
+MAX_DISP_LIMIT = 4096
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -45,6 +49,9 @@ class ModelConfig:
             raise UsageError(f"max_disp must be an integer number of pixels, got {self.max_disp!r}")
         if self.max_disp <= 0:
             raise UsageError(f"max_disp must be positive, got {self.max_disp}: use e.g. 192")
+        if self.max_disp > MAX_DISP_LIMIT:
+            raise UsageError(f"max_disp must be at most {MAX_DISP_LIMIT} px, got {self.max_disp}: "
+                             "use the largest disparity of the data, e.g. 192")
 
 
 @dataclass(frozen=True)

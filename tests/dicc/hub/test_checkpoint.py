@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import os
 import re
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -79,7 +81,7 @@ def test_a_failed_write_keeps_the_old_checkpoint(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "replace", broken_replace)
     with torch.no_grad():
         next(model.parameters()).add_(1.0)
-    with pytest.raises(OSError):
+    with pytest.raises(UsageError, match="No space left on device; free space"):
         checkpoint.save_checkpoint(model, tmp_path / "last", step=2)
     monkeypatch.undo()
     assert (tmp_path / "last.safetensors").read_bytes() == before
@@ -171,3 +173,92 @@ def test_resume_state_round_trips_with_weights_only(tmp_path):
     (tmp_path / "evil.state.pt").write_bytes(b"garbage")
     with pytest.raises(UsageError, match="cannot be read"):
         checkpoint.load_state(tmp_path / "evil.state.pt")
+
+
+# ---------------------------------------------------------------- damaged or crafted checkpoints
+
+
+def _crafted(tmp_path, name: str, tensors=None, **header) -> str:
+    """A checkpoint whose tensors and header (the saved ones, fields overridden) are given."""
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    checkpoint.save_checkpoint(model, tmp_path / "good")
+    state = checkpoint.read_weights(tmp_path / "good")
+    info = {**checkpoint.read_sidecar(tmp_path / "good"), **header}
+    for key, change in (tensors or {}).items():
+        state[key] = change(state[key])
+    save_file(state, str(tmp_path / f"{name}.safetensors"), metadata={"dicc": json.dumps(info)})
+    return str(tmp_path / name)
+
+
+def _first_float() -> str:
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    return next(k for k, v in model.state_dict().items() if v.is_floating_point())
+
+
+def _with_nan(tensor):
+    tensor = tensor.clone()
+    tensor.view(-1)[0] = float("nan")
+    return tensor
+
+
+def test_non_finite_weights_are_refused_on_loading(tmp_path):
+    key = _first_float()
+    path = _crafted(tmp_path, "nan", {key: _with_nan})
+    for load in (dicc.load_checkpoint,
+                 lambda p: checkpoint.init_from(dicc.build_model("dicc-norefine", max_disp=12), p),
+                 checkpoint.read_weights):
+        with pytest.raises(UsageError) as err:
+            load(path)
+        message = str(err.value)
+        assert "\n" not in message and "nan.safetensors" in message
+        assert f"tensor {key} holds NaN or inf" in message and "retrain" in message
+
+
+def test_tensors_of_another_dtype_kind_are_refused(tmp_path):
+    key = _first_float()
+    path = _crafted(tmp_path, "int", {key: lambda t: t.to(torch.int32)})
+    with pytest.raises(UsageError, match=rf"dtype differs: {re.escape(key)} \(model float32, "
+                                         r"checkpoint int32\)"):
+        dicc.load_checkpoint(path)
+    target = dicc.build_model("dicc-norefine", max_disp=12)
+    before = target.state_dict()[key].clone()
+    with pytest.raises(UsageError, match="dtype differs"):
+        checkpoint.init_from(target, path)
+    note = checkpoint.init_from(target, path, strict=False)  # the others load; it stays fresh
+    assert "kept fresh: 1 dtype differs" in note
+    assert torch.equal(target.state_dict()[key], before)
+
+
+@pytest.mark.parametrize(("header", "expected"), [
+    ({"model": 5}, "model must be a registry name"),
+    ({"model": [1]}, "model must be a registry name"),
+    ({"options": [1]}, "options must be a JSON object"),
+    ({"options": "x"}, "options must be a JSON object"),
+    ({"options": {"max_disp": 300_000_000}}, "max_disp must be at most 4096"),
+    ({"options": {"max_disp": 3e8}}, "option max_disp must be int, got 300000000.0"),
+    ({"options": {"max_disp": 12, "colour": 1}}, "has no option colour"),
+    ({"options": {"max_disp": 12, "chunk_size": [1]}}, "option chunk_size must be int"),
+    ({"options": {"max_disp": 12, "matching_mode": {}}}, "option matching_mode must be str"),
+])
+def test_malformed_headers_are_one_line_usage_errors(tmp_path, header, expected):
+    path = _crafted(tmp_path, "bad", **header)
+    with pytest.raises(UsageError, match=re.escape(expected)) as err:
+        dicc.load_checkpoint(path)
+    assert "\n" not in str(err.value) and "bad.safetensors" in str(err.value)
+
+
+def test_eval_refuses_a_crafted_checkpoint_in_one_line(tmp_path, rds_file):
+    crafted = {
+        "nan": {"tensors": {_first_float(): _with_nan}},
+        "options": {"options": [1]},
+        "range": {"options": {"max_disp": 300_000_000}},
+    }
+    for name, change in crafted.items():
+        path = _crafted(tmp_path, name, change.get("tensors"),
+                        **{k: v for k, v in change.items() if k != "tensors"})
+        proc = subprocess.run(
+            [sys.executable, "-m", "dicc", "eval", "--model", path, "--data", str(rds_file),
+             "--split", "test", "--limit", "1"], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, (name, proc.stderr)
+        assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+        assert proc.stderr.startswith("dicc eval: error:") and f"{name}.safetensors" in proc.stderr
