@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +21,24 @@ from dicc.files import atomic_write
 
 PathLike = str | os.PathLike
 
+# The largest frame any reader decodes: images and RDS frames alike. A header can claim any
+# size; beyond these bounds decoding would take gigabytes (one float32 RGB view of 64 Mpx is
+# already 768 MiB), so the file is refused before its pixels are read.
+MAX_SIDE = 16384
+MAX_PIXELS = 2**26
+SIZE_LIMIT = f"at most {MAX_SIDE} px a side and {MAX_PIXELS // 2**20} Mpx are read"
+
 # Pillow's errors for unreadable images are spread over several exception types.
-_IMAGE_ERRORS = (OSError, SyntaxError, ValueError, Image.DecompressionBombError)
+_IMAGE_ERRORS = (OSError, SyntaxError, ValueError)
+
+
+def check_size(what: str, height: int, width: int, fix: str) -> None:
+    """Refuse an empty frame, or one beyond :data:`MAX_SIDE` / :data:`MAX_PIXELS`.
+
+    ``what`` names the file (and part of it), ``fix`` says what to do, e.g. "downscale it".
+    """
+    if not (1 <= height <= MAX_SIDE and 1 <= width <= MAX_SIDE and height * width <= MAX_PIXELS):
+        raise DatasetError(f"{what} is {height}x{width} px (height x width); {SIZE_LIMIT}; {fix}")
 
 
 def atomic_write_bytes(path: PathLike, data: bytes) -> None:
@@ -127,12 +144,27 @@ def read_disparity_pfm(path: PathLike) -> np.ndarray:
 # --- images ----------------------------------------------------------------------------------
 
 
+_DOWNSCALE = "downscale the image"
+
+
 def _open_image(path: PathLike, what: str) -> Image.Image:
+    """Open and decode ``path``, refusing a size beyond :func:`check_size` from its header."""
     if not Path(path).is_file():
         raise DatasetError(f"missing {what} {path}")
     try:
-        image = Image.open(path)
+        with warnings.catch_warnings():
+            # Pillow warns from 89 Mpx; such images are refused below with one line instead.
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            image = Image.open(path)  # reads the header only
+        check_size(f"{path}: the {what}", image.height, image.width, _DOWNSCALE)
         image.load()
+    except DatasetError:  # refused by its size (a ValueError, so caught before those below)
+        image.close()
+        raise
+    except Image.DecompressionBombError:
+        raise DatasetError(
+            f"{path}: the {what} is larger than Pillow decodes safely; {SIZE_LIMIT}; {_DOWNSCALE}"
+        ) from None
     except _IMAGE_ERRORS as err:
         raise DatasetError(
             f"{path}: corrupt or truncated {what} ({err}); replace the file"

@@ -3,12 +3,14 @@
 Each process opens its own read-only handle on first access (DataLoader workers included):
 open handles are closed before a fork and never pickled. Readers share HDF5's lock, so any number of
 processes can read the file at once; where the lock cannot be taken (a writer holds it, or the
-file system does not lock) the file is opened without locking.
+file system does not lock) the file is opened without locking. Opening checks the split's
+dtypes and shapes and the params against the README's HDF5 schema before any pixel is read.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import weakref
 from pathlib import Path
@@ -18,23 +20,28 @@ import numpy as np
 
 from dicc.datasets.base import StereoDataset, Transform
 from dicc.datasets.errors import DatasetError
+from dicc.datasets.io import check_size
 from dicc.datasets.sample import Sample, make_sample
 
-FIELDS = (
-    "left",
-    "right",
-    "disp_left",
-    "disp_right",
-    "occ_left",
-    "occ_right",
-    "hole_left",
-    "hole_right",
-)
+DTYPES = {
+    "left": np.dtype(np.uint8),
+    "right": np.dtype(np.uint8),
+    "disp_left": np.dtype(np.float32),
+    "disp_right": np.dtype(np.float32),
+    "occ_left": np.dtype(np.bool_),
+    "occ_right": np.dtype(np.bool_),
+    "hole_left": np.dtype(np.bool_),
+    "hole_right": np.dtype(np.bool_),
+}
+"""The README's HDF5 schema: each field's dtype (any byte order). Anything else is refused:
+float images, for one, could hold 0-1 or 0-255, and uint8 masks 0/1 or 0/255."""
+FIELDS = tuple(DTYPES)
 LAYOUT = (
     "an rdsgen HDF5 file with groups train/test holding (N, H, W) datasets "
     + ", ".join(FIELDS)
     + " and a JSON 'params' root attribute (make one with `rdsgen --out FILE.h5`)"
 )
+_REGENERATE = "regenerate it with rdsgen (the README's 'HDF5 schema' section is the layout)"
 
 
 def _open(path: Path) -> h5py.File:
@@ -70,6 +77,16 @@ def _close_before_fork() -> None:
 os.register_at_fork(before=_close_before_fork)
 
 
+def _positive_number(value: object) -> bool:
+    """A finite number > 0 (JSON's true / false are not numbers here)."""
+    return (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and value > 0
+    )
+
+
 class RDSDataset(StereoDataset):
     """RDS frames of one split: ``valid`` excludes holes, ``noc`` also excludes occlusions.
 
@@ -89,12 +106,15 @@ class RDSDataset(StereoDataset):
         self._file: h5py.File | None = None
         with _open(self.path) as handle:
             self.params = self._read_params(handle)
-            if split not in handle:
+            group = handle.get(split)
+            if group is None:
                 groups = ", ".join(sorted(handle.keys())) or "none"
                 raise DatasetError(
                     f"rds: {self.path} has no split {split!r} (groups: {groups}); expected {LAYOUT}"
                 )
-            self._length = self._check_group(handle[split], split)
+            if not isinstance(group, h5py.Group):
+                raise DatasetError(f"rds: {self.path} {split!r} is not a group; {_REGENERATE}")
+            self._length = self._check_group(group, split)
             self.seed = handle.attrs.get("seed")
         if max_disp is None:
             if "max_disp" not in self.params:
@@ -108,29 +128,64 @@ class RDSDataset(StereoDataset):
             raise DatasetError(f"rds: {self.path} has no 'params' attribute; expected {LAYOUT}")
         try:
             params = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
-        except (ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError, RecursionError):
             params = None
         if not isinstance(params, dict):
             raise DatasetError(
                 f"rds: {self.path} 'params' attribute is not a JSON object; regenerate the file"
             )
+        if "max_disp" in params and not _positive_number(params["max_disp"]):
+            raise DatasetError(
+                f"rds: {self.path} params max_disp is {repr(params['max_disp'])[:40]}, not a "
+                f"positive number of pixels; {_REGENERATE}"
+            )
         return params
 
     def _check_group(self, group: h5py.Group, split: str) -> int:
+        """The number of frames N of ``split``, once its datasets fit the schema: every field
+        (N, H, W) of its dtype, frames no larger than :func:`check_size` allows, and
+        ``frame_seed`` (N,) integers. Reads shapes and types only, no pixel data."""
         shapes = {}
-        for field in FIELDS:
-            if field not in group:
+        for field, dtype in DTYPES.items():
+            dataset = self._dataset(group, split, field)
+            if dataset.dtype.newbyteorder("=") != dtype:
                 raise DatasetError(
-                    f"rds: {self.path} split {split!r} lacks dataset {field!r}; expected {LAYOUT}"
+                    f"rds: {self.path} dataset {split}/{field} is {dataset.dtype}, expected "
+                    f"{dtype}; {_REGENERATE}"
                 )
-            shapes[field] = group[field].shape
-        if len({shape for shape in shapes.values()}) != 1 or len(shapes["left"]) != 3:
+            shapes[field] = dataset.shape
+        if len(set(shapes.values())) != 1 or shapes["left"] is None or len(shapes["left"]) != 3:
             detail = ", ".join(f"{k} {v}" for k, v in shapes.items())
             raise DatasetError(
                 f"rds: {self.path} split {split!r} has mismatched shapes ({detail}); "
                 "expected (N, H, W) each"
             )
-        return shapes["left"][0]
+        length, height, width = shapes["left"]
+        check_size(
+            f"rds: {self.path} split {split!r}: a frame",
+            height,
+            width,
+            "regenerate it smaller (rdsgen --height, --width)",
+        )
+        seeds = self._dataset(group, split, "frame_seed")
+        if seeds.shape != (length,) or seeds.dtype.kind not in "iu":
+            raise DatasetError(
+                f"rds: {self.path} dataset {split}/frame_seed is {seeds.dtype} {seeds.shape}, "
+                f"expected integers ({length},); {_REGENERATE}"
+            )
+        return length
+
+    def _dataset(self, group: h5py.Group, split: str, name: str) -> h5py.Dataset:
+        """Dataset ``name`` of ``group``, or a DatasetError if it is missing (or a dangling
+        link) or something else (a group)."""
+        item = group.get(name)
+        if item is None:
+            raise DatasetError(
+                f"rds: {self.path} split {split!r} lacks dataset {name!r}; expected {LAYOUT}"
+            )
+        if not isinstance(item, h5py.Dataset):
+            raise DatasetError(f"rds: {self.path} {split}/{name} is not a dataset; {_REGENERATE}")
+        return item
 
     def __len__(self) -> int:
         return self._length

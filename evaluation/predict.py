@@ -34,11 +34,12 @@ from dicc.devices import pick_device
 from dicc.errors import UsageError
 from dicc.evaluation import pair_checks, visualize
 from dicc.evaluation.metrics import to_numpy
-from dicc.evaluation.runner import infer, open_dataset
+from dicc.evaluation.runner import check_max_disp, check_output, infer, open_dataset
 from dicc.hub.resolve import resolve_model
 
 DEFAULT_MODEL = "dicc-rds"
 DEFAULT_PICTURE = "disp.png"
+DEFAULT_OUT_DIR = "predictions"
 
 
 @dataclass(frozen=True)
@@ -125,8 +126,8 @@ def _check_sizes(left: Path, right: Path) -> None:
         for path in (left, right):
             with Image.open(path) as image:  # reads the header only
                 sizes.append(image.size)
-    except (OSError, SyntaxError, ValueError):
-        return  # undecodable: read_image names the file with the reason
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError):
+        return  # undecodable or too large: read_image names the file with the reason
     if sizes[0] != sizes[1]:
         (wl, hl), (wr, hr) = sizes
         raise UsageError(
@@ -175,6 +176,7 @@ def _file_pairs(inputs: tuple[str, ...]) -> list[tuple[Path, Path, str]]:
         pairs = find_pairs(folder)
         if not pairs:
             raise DatasetError(f"no stereo pairs found in {folder}; expected {LAYOUT}")
+        _refuse_unpaired(folder, pairs)
         return pairs
     files = []
     for text in inputs:
@@ -186,6 +188,21 @@ def _file_pairs(inputs: tuple[str, ...]) -> list[tuple[Path, Path, str]]:
     if missing:
         raise DatasetError(f"missing image {missing[0]}")
     return files_to_pairs(files)  # left images whose partners follow the naming conventions
+
+
+def _refuse_unpaired(folder: Path, pairs: list[tuple[Path, Path, str]]) -> None:
+    """Refuse a folder with left images (named by a left token) that have no right view, so
+    that a missing or misnamed right image is not silently left out of the predictions."""
+    paired = {path for left, right, _ in pairs for path in (left, right)}
+    unpaired = [
+        image.relative_to(folder).as_posix() for image in sorted(folder.rglob("*"))
+        if image.suffix.lower() in IMAGE_SUFFIXES and image not in paired
+        and partner(image.relative_to(folder).as_posix())
+    ]
+    if unpaired:
+        shown = ", ".join(unpaired[:3]) + (f" and {len(unpaired) - 3} more" if unpaired[3:] else "")
+        raise DatasetError(f"{folder}: no right view for {shown}; add the right images (named as "
+                           "the other pairs are, e.g. im0.png/im1.png) or move these out")
 
 
 # ---------------------------------------------------------------------------- outputs
@@ -211,7 +228,7 @@ def plan_outputs(config: PredictConfig, frame: str, single: bool) -> Outputs:
             if getattr(config, flag):
                 raise UsageError(f"with several pairs or --out-dir, pass --{flag} without a file "
                                  f"name: files go to OUT_DIR/<frame>")
-        base = Path(config.out_dir or "predictions").expanduser() / frame
+        base = Path(config.out_dir or DEFAULT_OUT_DIR).expanduser() / frame
         picture = Path(f"{base}.png")
         defaults = {"pfm": f"{base}.pfm", "npy": f"{base}.npy", "entropy": f"{base}_entropy.png"}
     suffixes = {"pfm": ".pfm", "npy": ".npy", "entropy": ".png"}
@@ -221,6 +238,22 @@ def plan_outputs(config: PredictConfig, frame: str, single: bool) -> Outputs:
         chosen[flag] = None if value is None else _suffixed(value or default, f"--{flag}",
                                                              suffixes[flag])
     return Outputs(picture, **chosen)
+
+
+def check_outputs(outputs: Outputs) -> Outputs:
+    """`outputs` if every file can be written (see :func:`check_output`) and no two outputs
+    name the same file (the later would replace the earlier)."""
+    named = {"--out": outputs.picture, "--pfm": outputs.pfm, "--npy": outputs.npy,
+             "--entropy": outputs.entropy}
+    seen: dict[Path, str] = {}
+    for flag, path in named.items():
+        if path is None:
+            continue
+        check_output(path, flag)
+        if path.resolve() in seen:
+            raise UsageError(f"{flag} and {seen[path.resolve()]} both name {path}: name two files")
+        seen[path.resolve()] = flag
+    return outputs
 
 
 def _npy_bytes(disp: np.ndarray) -> bytes:
@@ -247,11 +280,18 @@ def predict(config: PredictConfig) -> Iterator[Prediction]:
     """Predict every pair of ``config``, writing its files; yields one record per pair."""
     if config.limit < 0:
         raise UsageError(f"--limit must be >= 0 (0: every pair), got {config.limit}")
+    check_max_disp(config.max_disp)
+    device = pick_device(config.device)
     loaders = collect(config)
     single = len(loaders) == 1
-    plan_outputs(config, "frame", single)  # refuse bad output flags before any work
-    loaded = resolve_model(config.model, config.max_disp, pick_device(config.device),
-                           config.allow_untrained)
+    # Bad output flags and unwritable places stop the run before any work (and each frame's
+    # files are checked again before its prediction, where OUT_DIR/<frame> is known).
+    planned = plan_outputs(config, "frame", single)
+    if single and not config.out_dir:
+        check_outputs(planned)
+    else:
+        check_output(config.out_dir or DEFAULT_OUT_DIR, "--out-dir", folder=True)
+    loaded = resolve_model(config.model, config.max_disp, device, config.allow_untrained)
     if config.entropy is not None and not loaded.has_entropy:
         raise UsageError(f"model {loaded.name} computes no cost volume, so no entropy map: "
                          "drop --entropy or use a cost-volume model (dicc, ssd, baseline3d)")
@@ -259,6 +299,7 @@ def predict(config: PredictConfig) -> Iterator[Prediction]:
     for load in loaders:
         sample = load()
         meta = sample["meta"]
+        files = check_outputs(plan_outputs(config, meta["frame"], single))
         warnings = []
         if config.check:
             stats = pair_checks.match_stats(sample["left"], sample["right"])
@@ -267,7 +308,6 @@ def predict(config: PredictConfig) -> Iterator[Prediction]:
         disp = to_numpy(outputs["disp"][0]).astype(np.float32)
         saturated = pair_checks.saturation_warning(disp, loaded.max_disp)
         warnings += [saturated] if saturated else []
-        files = plan_outputs(config, meta["frame"], single)
         entropy = outputs["entropy"][0] if "entropy" in outputs else None
         write_outputs(files, disp, entropy, max_entropy)
         yield Prediction(
