@@ -25,8 +25,9 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     )
     add = parser.add_argument
     add("--out", default="report", metavar="DIR", help="report folder (default report/)")
-    add("--models", nargs="+", metavar="NAME_OR_CKPT",
-        help="models to score (default: every shipped checkpoint + ssd + sgbm)")
+    add("--models", "--model", nargs="+", metavar="SPEC",
+        help="models to score: shipped or registry names, checkpoints, package.module:factory, "
+        "TorchScript or ONNX files (default: every shipped checkpoint + ssd + sgbm)")
     add("--data", action="append", default=[], metavar="DATASET[:ROOT]",
         help="also score on this benchmark (repeatable), e.g. kitti2015:/data/kitti")
     add("--data-split", metavar="SPLIT", help="split of --data datasets (default train)")
@@ -47,6 +48,10 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
         help="folder for generated RDS frames (default $XDG_CACHE_HOME/dicc/report)")
     add("--resume", action="store_true",
         help="reuse the evaluations already stored in OUT/results")
+    add("--model-label", action="append", default=[], metavar="SPEC=LABEL",
+        help="name of a model's row in the tables (repeatable)")
+    add("--trained-on", action="append", default=[], metavar="SPEC=TEXT",
+        help="what a model was trained on, for a network without a dicc checkpoint")
     add("--device", help="cpu, cuda, cuda:N or auto (default)")
     add("--threads", type=int, help="torch CPU threads (0: torch's default)")
     parser.set_defaults(func=run)
@@ -64,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         width=args.width, real_scale=args.real_scale,
         motorcycle=False if args.no_motorcycle else None, seed=args.seed, cache=args.cache,
         resume=args.resume or None, device=args.device, threads=args.threads,
+        labels=tuple(args.model_label), trained_on=tuple(args.trained_on),
     )
     result = run_report(config)
     reused = f", {result.reused} reused" if result.reused else ""

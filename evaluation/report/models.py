@@ -17,6 +17,7 @@ from dicc.errors import UsageError
 from dicc.hub.checkpoint import available_pretrained
 from dicc.hub.resolve import PRETRAINED, LoadedModel, resolve_model
 
+USER_SOURCES = ("factory", "torchscript", "onnx")
 REFERENCE_MODELS = ("ssd", "sgbm")  # no training data: the anchors of every table
 
 
@@ -32,7 +33,13 @@ class Entry:
     missing: str | None = None
     trained_on: str = "unknown"
     train_params: dict[str, Any] | None = None
+    label: str = ""  # the row name (--model-label); the spec when empty
     _built: dict[int, tuple[LoadedModel, str]] = field(default_factory=dict, repr=False)
+
+    @property
+    def shown(self) -> str:
+        """How tables and figures name the model."""
+        return self.label or self.spec
 
     @property
     def available(self) -> bool:
@@ -75,26 +82,33 @@ def default_specs() -> list[str]:
     return [*PRETRAINED, *(n for n in shipped if n not in PRETRAINED), *REFERENCE_MODELS]
 
 
-def build_entries(specs: list[str], device: torch.device) -> list[Entry]:
+def build_entries(specs: list[str], device: torch.device, labels: dict[str, str] | None = None,
+                  trained: dict[str, str] | None = None) -> list[Entry]:
     """Resolve ``specs`` (duplicates dropped). UsageError for a name or path that is not a
-    model; a known but unshipped name becomes an unavailable entry."""
+    model; a known but unshipped name becomes an unavailable entry. ``labels`` and
+    ``trained`` (spec -> text) name a model's row and what it was trained on."""
+    labels, trained = labels or {}, trained or {}
     shipped = set(available_pretrained())
     entries = []
     for spec in dict.fromkeys(specs):
         if spec in PRETRAINED and spec not in shipped:
             how = (f"not shipped yet: train it with `{PRETRAINED[spec]}` and pass "
                    f"--models runs/{spec}")
-            entries.append(Entry(spec, missing=how, trained_on=_planned_domain(spec)))
+            entries.append(Entry(spec, missing=how, trained_on=_planned_domain(spec),
+                                 label=labels.get(spec, "")))
             continue
         loaded = resolve_model(spec, None, device)
         trained_on, params = training_data(loaded)
-        entries.append(Entry(spec, loaded, trained_on=trained_on, train_params=params))
+        entries.append(Entry(spec, loaded, trained_on=trained.get(spec, trained_on),
+                             train_params=params, label=labels.get(spec, "")))
     return entries
 
 
 def training_data(loaded: LoadedModel) -> tuple[str, dict[str, Any] | None]:
     """(domain name, rdsgen parameters or None) of the data ``loaded`` was trained on,
     read from its checkpoint's dataset fingerprint."""
+    if loaded.source in USER_SOURCES:
+        return "unknown", None  # a user's network: --trained-on says what it learned from
     if loaded.checkpoint is None:
         return "nothing", None
     dataset = loaded.checkpoint.get("dataset") or {}

@@ -73,7 +73,9 @@ class ReportConfig:
     per table domain, ``sweep_frames`` per sweep point, ``sweep_points`` per axis.
     ``height``/``width``: size of the generated frames (default: the training data's, at most
     128x256 in quick mode). ``real_scale``: real pairs are downscaled by this factor.
-    ``threads``: torch CPU threads during the run (0: torch's default).
+    ``threads``: torch CPU threads during the run (0: torch's default). ``labels`` and
+    ``trained_on``: ``SPEC=TEXT`` items naming a model's row and what it was trained on (for
+    a user's network, whose training data the report cannot read from a checkpoint).
     """
 
     out: str = "report"
@@ -94,6 +96,8 @@ class ReportConfig:
     resume: bool = False
     device: str = "auto"
     threads: int = 0
+    labels: tuple[str, ...] = ()
+    trained_on: tuple[str, ...] = ()
 
     @classmethod
     def preset(cls, quick: bool = False, **given: Any) -> ReportConfig:
@@ -153,6 +157,20 @@ class Plan:
     @property
     def table_domains(self) -> list[Domain]:
         return [self.reference, *self.synthetic, *self.real]
+
+
+def spec_texts(items: tuple[str, ...], flag: str, specs: list[str]) -> dict[str, str]:
+    """``SPEC=TEXT`` items -> {spec: text}; each SPEC must be one of the report's models."""
+    texts = {}
+    for item in items:
+        spec, sep, text = item.rpartition("=")
+        if not sep or not spec or not text:
+            raise UsageError(f"{flag} {item!r}: expected SPEC=TEXT, e.g. mynet:make=MyNet")
+        if spec not in specs:
+            raise UsageError(f"{flag} {item!r}: {spec} is not one of the models "
+                             f"({', '.join(specs)}); add it to --models")
+        texts[spec] = text
+    return texts
 
 
 def reference_params(config: ReportConfig, entries: list[Entry]) -> tuple[RDSParams, str]:
@@ -292,7 +310,9 @@ def run_report(config: ReportConfig, log: Callable[[str], None] = _stderr) -> Re
 def _run(config: ReportConfig, log: Callable[[str], None]) -> ReportResult:
     start = time.perf_counter()
     device = pick_device(config.device)
-    entries = build_entries(list(config.models) or default_specs(), device)
+    specs = list(config.models) or default_specs()
+    entries = build_entries(specs, device, spec_texts(config.labels, "--model-label", specs),
+                            spec_texts(config.trained_on, "--trained-on", specs))
     plan = make_plan(config, entries)
     out = Path(config.out).expanduser()
     available = plan.available

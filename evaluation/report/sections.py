@@ -68,7 +68,7 @@ def _trained(entry: Entry) -> str:
 
 
 def _missing_note(entries: list[Entry]) -> str:
-    return " ".join(f"{e.spec}: {e.missing}." for e in entries if not e.available)
+    return " ".join(f"{e.shown}: {e.missing}." for e in entries if not e.available)
 
 
 def _cell_notes(plan: Plan, scores: Scores, domains) -> str:
@@ -78,7 +78,7 @@ def _cell_notes(plan: Plan, scores: Scores, domains) -> str:
             score = scores.get((entry.spec, domain.key)) or {}
             for note in (score.get("note"), score.get("failed")):
                 if note:
-                    notes.append(f"{entry.spec} on {domain.label}: {note}.")
+                    notes.append(f"{entry.shown} on {domain.label}: {note}.")
     return " ".join(notes)
 
 
@@ -124,10 +124,10 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
                      for name, where, values in PAPER_RDS]
         for entry in entries:
             if not entry.available:
-                rows.append([entry.spec, _trained(entry), "not available", *[""] * 6])
+                rows.append([entry.shown, _trained(entry), "not available", *[""] * 6])
                 continue
             score = scores.get((entry.spec, reference.key))
-            rows.append([entry.spec, _trained(entry),
+            rows.append([entry.shown, _trained(entry),
                          *(_num(_value(score, k)) for k in ("epe", "bad_1", "bad_2", "bad_3")),
                          _num(_value(score, "epe", "noc")), _num(_value(score, "bad_3", "noc")),
                          str((score or {}).get("evaluated", 0))])
@@ -147,7 +147,7 @@ def _training_mismatch(plan: Plan, entries: list[Entry]) -> str:
         changed = [f"{k}={entry.train_params.get(k)!r}" for k in test
                    if k not in LAYOUT_FIELDS and entry.train_params.get(k) != test[k]]
         if changed:
-            notes.append(f"{entry.spec} was trained on RDS with {', '.join(changed)}.")
+            notes.append(f"{entry.shown} was trained on RDS with {', '.join(changed)}.")
     return " ".join(notes)
 
 
@@ -173,7 +173,7 @@ def cross_domain(plan: Plan, scores: Scores) -> Section:
     for entry in plan.available:
         cells = [_pair(scores.get((entry.spec, d.key))) + (" (own)" if _seen(entry, d.key) else "")
                  for d in domains]
-        rows.append([entry.spec, _trained(entry), *cells])
+        rows.append([entry.shown, _trained(entry), *cells])
     described = " ".join(f"{d.label}: {d.note}." for d in domains)
     notes = ["(own): the model's own training domain.", described,
              _cell_notes(plan, scores, domains), _missing_note(plan.entries)]
@@ -182,7 +182,7 @@ def cross_domain(plan: Plan, scores: Scores) -> Section:
                       note=" ".join(n for n in notes if n)))
     keys = ("epe", "rmse", "bad_1", "bad_2", "bad_3", "bad_4", "d1", "a90")
     for domain in plan.real:
-        rows = [[entry.spec, _trained(entry),
+        rows = [[entry.shown, _trained(entry),
                  *(_num(_value(scores.get((entry.spec, domain.key)), k)) for k in keys)]
                 for entry in plan.available]
         section.add(Table(
@@ -214,7 +214,7 @@ def robustness(plan: Plan, scores: Scores) -> Section:
         values = [d.vertical_shift if sweep.field is None else getattr(d.params, sweep.field)
                   for d in domains]
         series = {
-            entry.spec: {key: [_value(scores.get((entry.spec, d.key)), key) for d in domains]
+            entry.shown: {key: [_value(scores.get((entry.spec, d.key)), key) for d in domains]
                          for key in SWEEP_METRICS}
             for entry in plan.available
         }
@@ -222,7 +222,7 @@ def robustness(plan: Plan, scores: Scores) -> Section:
             png = sweep_png(sweep.title, sweep.axis, values, series, SWEEP_METRICS)
             section.add(Picture(f"sweep-{sweep.key}", png,
                                 f"{sweep.title}: error against {sweep.axis}"))
-        rows = [[entry.spec, *(_pair(scores.get((entry.spec, d.key))) for d in domains)]
+        rows = [[entry.shown, *(_pair(scores.get((entry.spec, d.key))) for d in domains)]
                 for entry in plan.available]
         section.add(Table([f"model / {sweep.key}", *(f"{v:g}" for v in values)], rows,
                           caption=f"{sweep.title}: EPE (px) / bad-3 (%)",
@@ -273,7 +273,7 @@ def _picture_set(plan: Plan, scorer: Scorer, domain) -> list:
         try:
             outputs, _ = infer(loaded, sample)
         except UsageError as err:  # e.g. a pair smaller than the network accepts
-            rows.append((f"{entry.spec} (cannot run: {err})", [None, None, None]))
+            rows.append((f"{entry.shown} (cannot run: {err})", [None, None, None]))
             continue
         pred = to_numpy(outputs["disp"][0]).astype(np.float32)
         metrics = compute(pred, disp, valid, max_disp)
@@ -286,11 +286,11 @@ def _picture_set(plan: Plan, scorer: Scorer, domain) -> list:
             cells.append(Picture(f"{name}-entropy",
                                  visualize.entropy_png(outputs["entropy"][0], top), "entropy"))
             for probe in probes:
-                curves[probe.label][entry.spec] = matching_distribution(
+                curves[probe.label][entry.shown] = matching_distribution(
                     outputs, probe.y, probe.x, loaded.model.feature_stride)
         else:
             cells.append(None)
-        label = (f"{entry.spec} (EPE {_num(metrics['epe'])}, bad-3 "
+        label = (f"{entry.shown} (EPE {_num(metrics['epe'])}, bad-3 "
                  f"{_num(metrics['bad_3'], 1)} %)")
         rows.append((label, cells))
     if rows:
@@ -333,7 +333,7 @@ def resources(plan: Plan, scores: Scores) -> Section:
         cuda = max((m.get("peak_cuda_allocated_bytes") or 0 for m in memory), default=0)
         rss = max((m.get("peak_rss_bytes") or 0 for m in memory), default=0)
         peak = f"{_mib(cuda)} CUDA" if cuda else f"{_mib(rss)} RSS"
-        rows.append([entry.spec, f"{entry.parameters:,}", *runtimes, peak,
+        rows.append([entry.shown, f"{entry.parameters:,}", *runtimes, peak,
                      str(entry.loaded.device)])
     section.add(Table(columns, rows, note=(
         "Runtime: median of the model call alone over the table's frames, after one warm-up "
@@ -385,7 +385,7 @@ def preamble(plan: Plan, env: dict[str, Any], seconds: float, timings: dict[str,
             status = "no weights: searches the disparity range of each domain"
         else:
             status = f"not available ({entry.missing})"
-        models.append([entry.spec, _trained(entry), status])
+        models.append([entry.shown, _trained(entry), status])
     return [Paragraph(text),
             Table(["setting", "value"], [list(s) for s in settings], caption="Settings"),
             Table(["model", "trained on", "status"], models, caption="Models")]

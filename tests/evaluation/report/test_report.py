@@ -10,6 +10,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -41,19 +42,50 @@ def _tiny_checkpoint(folder: Path) -> Path:
     return folder / "tiny"
 
 
+# A user's network, outside the project: a sum-of-absolute-differences block matcher.
+USER_NET = """
+import torch
+import torch.nn.functional as F
+
+
+class BlockMatcher(torch.nn.Module):
+    def __init__(self, max_disp=12):
+        super().__init__()
+        self.max_disp = max_disp
+
+    def forward(self, left, right):
+        grey_l, grey_r = left.mean(1, keepdim=True), right.mean(1, keepdim=True)
+        costs = [F.avg_pool2d((grey_l - F.pad(grey_r, (d, 0))[..., : grey_r.shape[-1]]).abs(),
+                              5, 1, 2) for d in range(self.max_disp)]
+        return torch.cat(costs, 1).argmin(1).float()
+
+
+def make(max_disp=12):
+    return BlockMatcher(max_disp)
+"""
+USER_SPEC = "user_blocks:make"
+
+
 @pytest.fixture(scope="module")
 def report(tmp_path_factory, unshipped_in_module):
     """A quick report: SSD, SGBM, a fresh tiny DICC trained on nothing (its sidecar says
-    RDS, so it sets the test statistics), and a planned checkpoint that is not shipped."""
+    RDS, so it sets the test statistics), a planned checkpoint that is not shipped, and a
+    user's network given as package.module:factory with a label."""
     root = tmp_path_factory.mktemp("report")
     checkpoint = _tiny_checkpoint(root)
+    (root / "user_blocks.py").write_text(USER_NET)
+    sys.path.insert(0, str(root))
     out = root / "out"
     argv = ["report", "--quick", "--out", str(out), "--cache", str(root / "cache"),
-            "--models", "ssd", "sgbm", str(checkpoint), unshipped_in_module,
+            "--models", "ssd", "sgbm", str(checkpoint), unshipped_in_module, USER_SPEC,
+            "--model-label", f"{USER_SPEC}=Blocks (user)", "--trained-on", f"{USER_SPEC}=nothing",
             "--frames", "1", "--sweep-frames", "1", "--sweep-points", "2", "--real-scale", "8",
             # One thread: on a shared 2-core machine a second one mostly waits.
             "--threads", "1"]
-    assert main(argv) == 0
+    try:
+        assert main(argv) == 0
+    finally:
+        sys.path.remove(str(root))
     return {"unshipped": unshipped_in_module, "out": out, "checkpoint": str(checkpoint),
             "cache": root / "cache",
             "json": json.loads((out / "report.json").read_text())}
@@ -62,6 +94,13 @@ def report(tmp_path_factory, unshipped_in_module):
 def _score(report, model: str, domain: str) -> dict:
     return next(s for s in report["json"]["scores"]
                 if s["model_spec"] == model and s["domain_key"] == domain)
+
+
+def test_a_user_network_is_scored_and_named_by_its_label(report):
+    markdown = (report["out"] / "report.md").read_text()
+    assert "Blocks (user)" in markdown and USER_SPEC not in markdown.split("## 1.")[1]
+    # A block matcher on random dots: far better than a constant guess (EPE of several px).
+    assert _score(report, USER_SPEC, "rds")["pooled"]["all"]["epe"] < 2.0
 
 
 def test_quick_report_writes_html_and_markdown_with_all_five_sections(report):
