@@ -10,7 +10,6 @@ dtypes and shapes and the params against the README's HDF5 schema before any pix
 from __future__ import annotations
 
 import json
-import math
 import os
 import weakref
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 
 from dicc.datasets.base import StereoDataset, Transform
 from dicc.datasets.errors import DatasetError
-from dicc.datasets.io import check_size
+from dicc.datasets.io import MAX_SIDE, check_size
 from dicc.datasets.sample import Sample, make_sample
 
 DTYPES = {
@@ -77,14 +76,10 @@ def _close_before_fork() -> None:
 os.register_at_fork(before=_close_before_fork)
 
 
-def _positive_number(value: object) -> bool:
-    """A finite number > 0 (JSON's true / false are not numbers here)."""
-    return (
-        isinstance(value, (int, float))
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value > 0
-    )
+def _plausible_disparity(value: object) -> bool:
+    """A number in (0, MAX_SIDE] pixels: no disparity exceeds the widest frame read (JSON's
+    true / false are not numbers here; NaN fails the comparison)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value <= MAX_SIDE
 
 
 class RDSDataset(StereoDataset):
@@ -134,10 +129,10 @@ class RDSDataset(StereoDataset):
             raise DatasetError(
                 f"rds: {self.path} 'params' attribute is not a JSON object; regenerate the file"
             )
-        if "max_disp" in params and not _positive_number(params["max_disp"]):
+        if "max_disp" in params and not _plausible_disparity(params["max_disp"]):
             raise DatasetError(
                 f"rds: {self.path} params max_disp is {repr(params['max_disp'])[:40]}, not a "
-                f"positive number of pixels; {_REGENERATE}"
+                f"positive number of pixels up to {MAX_SIDE}; {_REGENERATE}"
             )
         return params
 

@@ -96,7 +96,9 @@ def test_a_group_in_place_of_a_dataset_and_a_bad_frame_seed(tmp_path, rds_file):
         RDSDataset(path, split="train")
 
 
-@pytest.mark.parametrize("value", ['"abc"', "[1]", "true", "NaN", "-Infinity", "0", "null"])
+@pytest.mark.parametrize(
+    "value", ['"abc"', "[1]", "true", "NaN", "-Infinity", "0", "null", "1" + "0" * 400, "16385"]
+)
 def test_params_max_disp_that_is_not_a_positive_number(tmp_path, rds_file, value):
     path = with_params(rds_file, tmp_path, f'{{"max_disp": {value}}}')
     with pytest.raises(DatasetError, match=r"params\.h5.*params.*max_disp.*positive number"):
