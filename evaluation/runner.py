@@ -15,6 +15,7 @@ process on the CPU (reset at the start of the evaluation where Linux allows it).
 from __future__ import annotations
 
 import datetime
+import os
 import platform
 import statistics
 import sys
@@ -37,7 +38,7 @@ from dicc.devices import pick_device, synchronize
 from dicc.errors import UsageError
 from dicc.evaluation import visualize
 from dicc.evaluation.metrics import KEYS, PooledMetrics, mean_per_image, to_numpy
-from dicc.files import write_json
+from dicc.files import check_target, write_json
 from dicc.hub.resolve import LoadedModel, resolve_model
 from dicc.models.stereo import round_max_disp
 
@@ -71,9 +72,38 @@ class EvalConfig:
             raise UsageError(f"--limit must be >= 0 (0: every frame), got {self.limit}")
         if self.warmup < 0:
             raise UsageError(f"--warmup must be >= 0, got {self.warmup}")
-        if self.max_disp is not None and self.max_disp <= 0:
-            raise UsageError(f"--max-disp must be a positive number of pixels, got {self.max_disp}")
+        check_max_disp(self.max_disp)
         return self
+
+
+def check_max_disp(max_disp: int | None) -> int | None:
+    """`max_disp` (pixels; None: the model's or data's own) if positive: the one rule of
+    eval and predict, where a 0 would otherwise silently mean the default."""
+    if max_disp is not None and max_disp <= 0:
+        raise UsageError(f"--max-disp must be a positive number of pixels, got {max_disp}; "
+                         "omit it for the model's own")
+    return max_disp
+
+
+def check_output(path: str | Path, flag: str, folder: bool = False) -> Path:
+    """`path` if a file (`folder`: a folder of files) can be written there later, so that a
+    bad ``flag`` (``--out`` ...) stops a run before its work, not after: a regular file or a
+    new path (:func:`dicc.files.check_target`; for `folder`, a folder or a new path) below a
+    writable folder. One-line UsageError otherwise."""
+    path = Path(path).expanduser()
+    if not folder:
+        check_target(path)
+    elif path.exists() and not path.is_dir():
+        raise UsageError(f"{flag} {path} is a file, not a folder: name a folder")
+    above = path if folder else path.parent
+    while not above.exists():  # atomic_write creates the missing folders
+        above = above.parent
+    if not above.is_dir():
+        raise UsageError(f"{flag} {path}: {above} is a file, not a folder; choose another path")
+    # os.access says yes to root everywhere except on read-only file systems.
+    if not os.access(above, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: cannot write into {above}; choose a writable folder")
+    return path
 
 
 @dataclass
@@ -320,8 +350,14 @@ def environment(device: torch.device) -> dict[str, Any]:
 def run_eval(config: EvalConfig, progress: bool = False) -> EvalResult:
     """Resolve the model and dataset of ``config``, evaluate, write what it asks for."""
     config.validate()
-    dataset = open_dataset(config.data, config.split, config.max_disp)
     device = pick_device(config.device)
+    if config.out:
+        check_output(config.out, "--out")
+    if config.kitti_submission:
+        check_output(Path(config.kitti_submission) / "disp_0", "--kitti-submission", folder=True)
+    if config.figures:
+        check_output(config.figures, "--figures", folder=True)
+    dataset = open_dataset(config.data, config.split, config.max_disp)
     loaded = resolve_model(
         config.model, config.max_disp, device, config.allow_untrained,
         default_max_disp=round_max_disp(dataset.max_disp),
