@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import multiprocessing
 import os
 import re
 import resource
@@ -349,3 +350,21 @@ def test_a_second_run_onto_the_same_output_is_refused_while_the_first_runs(tmp_p
     assert second.returncode == 2
     assert second.stderr.count("\n") == 1 and "another rdsgen run" in second.stderr
     assert first.returncode == 143 and list(tmp_path.iterdir()) == []
+
+
+def test_a_worker_that_dies_ends_the_run_with_one_line(tmp_path, capsys, monkeypatch):
+    """A worker killed without the parent (the OOM killer): the run ends, where a pool that
+    replaced the worker waited forever for its frames."""
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the patched function reaches pool workers only when they are forked")
+    real = rdsgen.generate.encoded_frame
+
+    def die_at_4(params, index):
+        if index == 4:
+            os._exit(1)
+        return real(params, index)
+
+    monkeypatch.setattr(rdsgen.generate, "encoded_frame", die_at_4)
+    assert main([*TINY, "--n", "20", "--workers", "2", "--out", str(tmp_path / "rds.h5")]) == 1
+    _one_line_error(capsys, "worker process died")
+    assert list(tmp_path.iterdir()) == []
