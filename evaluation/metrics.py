@@ -15,6 +15,7 @@ width ratio, as the Middlebury SDK does.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import cv2
@@ -53,12 +54,24 @@ def upsample_disparity(disp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return resized * np.float32(width / disp.shape[1])
 
 
-def scored_mask(gt: np.ndarray, valid=None, max_disp: float | None = None) -> np.ndarray:
-    """Pixels whose ground truth can be scored: finite, > 0, < max_disp, and inside ``valid``."""
+def scored_mask(gt, valid=None, max_disp: float | None = None):
+    """Pixels whose ground truth is scored: inside ``valid``, and 0 < gt < max_disp (so
+    finite; without max_disp, < inf). The one rule for what counts: every metric here, and
+    the training loss (``dicc.train.loss.supervised_mask``) supervises these same pixels.
+
+    A disparity of exactly 0 is not scored: datasets store 0 for "no ground truth" (KITTI's
+    PNGs, sparse maps), and a stereo pair has no point at infinite depth to score anyway.
+
+    `gt` is a numpy array (mask: numpy bool) or a torch tensor on any device, of any shape
+    (mask: a bool tensor beside it); `valid` the same kind and shape.
+    """
+    # Comparisons are False for NaN, and the upper bound also rejects +inf.
+    upper = math.inf if max_disp is None else max_disp
+    if hasattr(gt, "detach"):
+        mask = (gt > 0) & (gt < upper)
+        return mask if valid is None else mask & valid.bool()
     gt = np.asarray(gt)
-    mask = np.isfinite(gt) & (gt > 0)
-    if max_disp is not None:
-        mask &= gt < max_disp
+    mask = (gt > 0) & (gt < upper)
     if valid is not None:
         mask &= to_numpy(valid).astype(bool)
     return mask

@@ -34,7 +34,7 @@ from dicc.datasets import DatasetError, get_dataset, parse_dataset_spec, write_k
 from dicc.datasets.base import StereoDataset
 from dicc.datasets.io import atomic_write_bytes
 from dicc.datasets.sample import Sample
-from dicc.devices import pick_device, synchronize
+from dicc.devices import autocast, pick_device, synchronize
 from dicc.errors import UsageError
 from dicc.evaluation import visualize
 from dicc.evaluation.metrics import KEYS, PooledMetrics, mean_per_image, to_numpy
@@ -207,15 +207,17 @@ def _rusage_peak() -> int | None:
     return int(peak if sys.platform == "darwin" else peak * 1024)  # bytes on macOS, KiB else
 
 
-def infer(loaded: LoadedModel, sample: Sample) -> tuple[dict[str, torch.Tensor], float]:
-    """Run the model on one sample: (outputs, seconds). Bad images become UsageErrors that
-    name the file."""
+def infer(
+    loaded: LoadedModel, sample: Sample, precision: str = "fp32"
+) -> tuple[dict[str, torch.Tensor], float]:
+    """Run the model on one sample under `precision`'s autocast (see ``dicc.devices``):
+    (outputs, seconds). Bad images become UsageErrors that name the file."""
     left = sample["left"][None].to(loaded.device)
     right = sample["right"][None].to(loaded.device)
     synchronize(loaded.device)
     start = time.perf_counter()
     try:
-        with torch.inference_mode():
+        with torch.inference_mode(), autocast(loaded.device, precision):
             outputs = loaded.model(left, right)
     except ValueError as err:  # the models' own input checks, written for users
         raise UsageError(f"{sample['meta']['path']}: {err}") from None
@@ -256,6 +258,10 @@ def figures(folder: str | Path, max_disp: float, max_entropy: float | None) -> S
 # ---------------------------------------------------------------------------- the loop
 
 
+class EvaluationCancelled(Exception):
+    """``evaluate``'s `cancelled` said yes before a frame (a training run's stop signal)."""
+
+
 def evaluate(
     loaded: LoadedModel,
     dataset: StereoDataset,
@@ -263,24 +269,33 @@ def evaluate(
     warmup: int = 1,
     sinks: Sequence[Sink] = (),
     progress: bool = False,
+    precision: str = "fp32",
+    cancelled: Callable[[], bool] | None = None,
 ) -> EvalResult:
     """Score ``loaded`` on the first ``limit`` frames of ``dataset`` (0: all); see the module
-    docstring for regions, aggregates, runtime and memory."""
+    docstring for regions, aggregates, runtime and memory.
+
+    Training validates through here too, with a model that is already on its device: it
+    passes its autocast `precision` and `cancelled`, asked before each frame, which ends the
+    evaluation with EvaluationCancelled when it says yes.
+    """
     count = min(limit or len(dataset), len(dataset))
     if count == 0:
         raise DatasetError(f"{dataset.name}: split {dataset.split!r} holds no frames to evaluate")
     memory = PeakMemory(loaded.device)
     first = dataset[0]
     for _ in range(warmup):
-        infer(loaded, first)
+        infer(loaded, first, precision)
     pooled = {region: PooledMetrics() for region in REGIONS}
     rows: list[dict[str, Any]] = []
     frames = range(count)
     if progress:
         frames = tqdm(frames, desc=f"eval {loaded.spec}", unit="frame", disable=None)
     for index in frames:
+        if cancelled is not None and cancelled():
+            raise EvaluationCancelled
         sample = first if index == 0 else dataset[index]
-        outputs, seconds = infer(loaded, sample)
+        outputs, seconds = infer(loaded, sample, precision)
         pred = to_numpy(outputs["disp"][0]).astype(np.float32)
         rows.append(_score(sample, pred, pooled, dataset.max_disp, seconds))
         for sink in sinks:

@@ -229,11 +229,16 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
 def read_file(path: str | Path) -> dict[str, Any]:
     """The settings in a TOML, YAML or JSON config file (a flat table, plus option tables)."""
     path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".toml", ".json", ".yaml", ".yml"):
+        raise UsageError(f"config file {path}: unknown format, use .toml, .yaml or .json")
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as err:
         raise UsageError(f"cannot read config file {path}: {err.strerror}") from None
-    suffix = path.suffix.lower()
+    except UnicodeDecodeError:
+        raise UsageError(f"config file {path} is not text: pass a TOML, YAML or JSON file of "
+                         "settings (data files go to --data)") from None
     try:
         if suffix == ".toml":
             values = tomllib.loads(text)
@@ -247,8 +252,6 @@ def read_file(path: str | Path) -> dict[str, Any]:
                     f"{path}: YAML configs need PyYAML (pip install pyyaml), or use TOML"
                 ) from None
             values = yaml.safe_load(text) or {}
-        else:
-            raise UsageError(f"config file {path}: unknown format, use .toml, .yaml or .json")
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, ValueError) as err:
         if isinstance(err, UsageError):
             raise

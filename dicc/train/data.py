@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +23,7 @@ from dicc.datasets.base import StereoDataset
 from dicc.datasets.transforms import Compose, PhotometricAugment, RandomCrop, VerticalJitter
 from dicc.errors import UsageError
 from dicc.train.config import TrainConfig
+from dicc.train.session import worker_ignores_stop_signals
 
 BATCH_KEYS = ("left", "right", "disp", "valid")
 
@@ -65,6 +65,18 @@ def open_datasets(cfg: TrainConfig) -> tuple[StereoDataset, StereoDataset | None
     return train, val
 
 
+def check_ground_truth(dataset: StereoDataset, spec: str) -> None:
+    """UsageError when the first training frame has no ground truth (a folder of image pairs:
+    the loss would be 0 at every step). Datasets say nothing about it themselves, so the
+    first frame's ``valid`` mask speaks for the split."""
+    if not bool(dataset.load(0)["valid"].any()):
+        raise UsageError(
+            f"--data {spec}: its first frame has no ground-truth disparity (no valid pixel), "
+            "so there is nothing to learn from; train on data with ground truth (rds.h5, "
+            "kitti2015:/path, ...)"
+        )
+
+
 def check_crop(dataset: StereoDataset, crop: tuple[int, int]) -> None:
     """UsageError when `crop` (H, W) is larger than the first training frame."""
     height, width = dataset.load(0)["left"].shape[-2:]
@@ -84,12 +96,6 @@ def batches_per_epoch(dataset: StereoDataset, batch_size: int, world: int) -> in
             f"{world} processes; lower batch_size or use more data"
         )
     return count
-
-
-def _ignore_sigint(_worker_id: int) -> None:
-    # Ctrl-C reaches the whole process group; only the main process decides to stop (and
-    # saves a checkpoint first), so workers must not die under it mid-batch.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _collate(samples: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
@@ -119,7 +125,7 @@ def train_loader(
         drop_last=True,
         num_workers=cfg.num_workers,
         collate_fn=_collate,
-        worker_init_fn=_ignore_sigint,
+        worker_init_fn=worker_ignores_stop_signals,
         generator=torch.Generator().manual_seed(seed),
         pin_memory=torch.cuda.is_available() and cfg.device != "cpu",
     )

@@ -14,6 +14,7 @@ import torch
 import torch.distributed as dist
 
 from dicc.devices import pick_device
+from dicc.errors import UsageError
 
 
 @dataclass
@@ -55,10 +56,37 @@ class Context:
             dist.destroy_process_group()
 
 
+TORCHRUN = "start data-parallel runs with torchrun --nproc_per_node N -m dicc train ..."
+
+
+def _env_int(name: str, default: str, minimum: int) -> int:
+    """The integer environment variable `name` (>= `minimum`), or a one-line UsageError."""
+    text = os.environ.get(name, default)
+    try:
+        value = int(text)
+    except ValueError:
+        value = minimum - 1
+    if value < minimum:
+        raise UsageError(f"{name}={text!r} is not an integer >= {minimum}; {TORCHRUN}, or unset "
+                         f"{name} for one process")
+    return value
+
+
 def setup(device: str) -> Context:
-    """This process's Context; joins the torchrun process group when WORLD_SIZE > 1."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    """This process's Context; joins the torchrun process group when WORLD_SIZE > 1.
+
+    The variables torchrun sets are checked first, so a mistyped or partial environment is a
+    one-line UsageError instead of a failure inside torch.distributed.
+    """
+    world = _env_int("WORLD_SIZE", "1", 1)
+    local_rank = _env_int("LOCAL_RANK", "0", 0)
+    if world > 1:
+        missing = [n for n in ("RANK", "MASTER_ADDR", "MASTER_PORT") if n not in os.environ]
+        if missing:
+            raise UsageError(f"WORLD_SIZE={world} but {', '.join(missing)} not set; {TORCHRUN}")
+        rank = _env_int("RANK", "0", 0)
+        if rank >= world:
+            raise UsageError(f"RANK={rank} is not below WORLD_SIZE={world}; {TORCHRUN}")
     torch_device = pick_device(device, local_rank)
     if world <= 1:
         return Context(0, 1, torch_device)

@@ -3,10 +3,12 @@
     L = coarse_weight * l(d_coarse - d_gt) + refine_weight * l(d_refine - d_gt),
 
 with l the smooth L1 of beta 1 (0.5 x^2 for |x| < 1, |x| - 0.5 otherwise) averaged over the
-supervised pixels, and refine_weight 1.25. Supervised pixels are those of the sample's
-``valid`` mask whose ground truth is finite and inside [0, max_disp): the paper excludes
-disparities beyond the range, and invalid pixels never contribute, not even through NaN or inf
-values in the ground truth there (they are selected away, not multiplied by zero).
+supervised pixels, and refine_weight 1.25. The supervised pixels are exactly the scored ones
+(:func:`dicc.evaluation.metrics.scored_mask`): the sample's ``valid`` mask, ground truth in
+(0, max_disp). The paper excludes disparities beyond the range; 0 means "no ground truth" in
+sparse data; and invalid pixels never contribute, not even through NaN or inf values in the
+ground truth there (they are selected away, not multiplied by zero). So a training log's EPE
+and ``dicc eval`` count the same pixels.
 
 Models without refinement (``dicc-norefine``, ``ssd``) return the same tensor as ``disp`` and
 ``disp_coarse``; for them, and for models that return no ``disp_coarse``, the loss is the
@@ -18,13 +20,12 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from dicc.evaluation.metrics import scored_mask
+
 
 def supervised_mask(gt: torch.Tensor, valid: torch.Tensor, max_disp: float | None) -> torch.Tensor:
-    """(B, H, W) bool: pixels the loss supervises (valid, finite, 0 <= gt < max_disp)."""
-    mask = valid.bool() & torch.isfinite(gt) & (gt >= 0)
-    if max_disp is not None:
-        mask &= gt < max_disp
-    return mask
+    """(B, H, W) bool: pixels the loss supervises, the scored ones (valid, 0 < gt < max_disp)."""
+    return scored_mask(gt, valid, max_disp)
 
 
 def smooth_l1(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, beta: float = 1.0):

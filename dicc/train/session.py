@@ -1,0 +1,208 @@
+"""What a training run sets up before its first step and holds until its end: the process's
+torch settings, the stop signals, the locked run folder, the model and the resume state.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import signal
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import torch
+from torch import nn
+
+from dicc.errors import UsageError
+from dicc.files import atomic_write
+from dicc.hub import checkpoint
+from dicc.models.registry import build_model
+from dicc.train.config import CONFIG_NAME, TrainConfig, to_toml
+
+STATE_NAME = "last" + checkpoint.STATE_SUFFIX
+LOCK_NAME = ".lock"
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss or the weights became NaN/inf; the last good checkpoint is left in place."""
+
+
+# ---------------------------------------------------------------------------- process state
+
+
+@contextlib.contextmanager
+def machine(cfg: TrainConfig, device: torch.device) -> Iterator[None]:
+    """Threads, determinism and cuDNN settings for the run, restored afterwards."""
+    threads = torch.get_num_threads()
+    deterministic = torch.are_deterministic_algorithms_enabled()
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    cudnn = (torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if cfg.deterministic:
+        # warn_only: a few CUDA kernels (bilinear upsampling backward) have no deterministic
+        # version; on the CPU every op of our models is deterministic.
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    elif device.type == "cuda":
+        torch.backends.cudnn.benchmark = True  # fixed crop size: autotuning pays off
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(deterministic, warn_only=warn_only)
+        torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic = cudnn
+
+
+class StopSignals:
+    """SIGINT/SIGTERM ask the loop to save and stop; a second signal aborts at once."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum, _frame) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for signum in STOP_SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+
+@contextlib.contextmanager
+def stop_signals_blocked() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM back while DataLoader workers are forked.
+
+    A signal to the whole process group (Ctrl-C, ``kill -TERM -PGID``) would otherwise kill a
+    worker born in the window before :func:`worker_ignores_stop_signals` ran, and the loader
+    would then fail the run. Children inherit the blocked mask; the main process receives
+    what arrived meanwhile as soon as the mask is restored.
+    """
+    if not hasattr(signal, "pthread_sigmask"):  # Windows: no fork, no process groups
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def worker_ignores_stop_signals(_worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: only the main process decides to stop (and saves a
+    checkpoint first), so workers ignore the signals a process group receives."""
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        # Forked with the signals blocked (see stop_signals_blocked); pending ones are dropped.
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+
+
+def rng_state() -> dict[str, Any]:
+    """torch's generators only: augmentation draws from generators seeded per sample and
+    epoch, and nothing in the models uses Python's or numpy's global ones."""
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Put back what :func:`rng_state` returned."""
+    torch.set_rng_state(state["torch"])
+    if state["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+# ---------------------------------------------------------------------------- the run folder
+
+
+def lock_folder(out: Path) -> IO[bytes]:
+    """Create `out` and take the advisory lock ``out/.lock`` for this process; the open lock
+    file is returned, and closing it (or the process ending) releases the lock."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        handle = (out / LOCK_NAME).open("ab")
+    except OSError as err:
+        raise UsageError(f"cannot write {out}: {err.strerror}; choose a writable folder") from None
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise UsageError(
+            f"{out} is in use by another dicc train; wait for it to end or pass another --out"
+        ) from None
+    return handle
+
+
+def checkpoints_in(out: Path) -> list[str]:
+    """Names of the checkpoint files in `out` that a new run would replace."""
+    suffixes = (checkpoint.WEIGHTS_SUFFIX, checkpoint.SIDECAR_SUFFIX)
+    names = [f"{stem}{suffix}" for stem in ("last", "best") for suffix in suffixes]
+    return [name for name in [*names, STATE_NAME] if (out / name).exists()]
+
+
+def prepare_folder(cfg: TrainConfig, is_main: bool) -> dict[str, Any] | None:
+    """Check the run folder `cfg.out` (locked by the caller) and write the resolved config
+    there; the resume state when resuming."""
+    out = Path(cfg.out)
+    if cfg.resume:
+        state = checkpoint.load_state(out / STATE_NAME)
+        saved, wanted = state.get("config", {}), cfg.to_dict()
+        for key in ("model", "model_options", "max_disp"):
+            if key in saved and saved[key] != wanted[key]:
+                raise UsageError(
+                    f"--resume {out}: the run was trained with {key}={saved[key]!r}, "
+                    f"not {wanted[key]!r}; start a new run with --init instead"
+                )
+    else:
+        state = None
+        found = checkpoints_in(out)
+        if found:
+            raise UsageError(
+                f"{out} already holds a run; continue it with --resume {out}, or pass "
+                f"another --out (found {', '.join(found)})"
+            )
+    if is_main:
+        atomic_write(out / CONFIG_NAME, lambda f: f.write(to_toml(cfg).encode()))
+    return state
+
+
+def new_model(cfg: TrainConfig, device: torch.device, is_main: bool) -> nn.Module:
+    """The model of `cfg` in training mode on `device`, from `cfg.init`'s weights if given."""
+    # The same seed on every rank gives every rank the same initial weights.
+    torch.manual_seed(cfg.seed)
+    try:
+        model = build_model(cfg.model, max_disp=cfg.max_disp, **cfg.model_options)
+    except (KeyError, TypeError, ValueError) as err:
+        if isinstance(err, UsageError):
+            raise
+        raise UsageError(f"cannot build model {cfg.model!r}: {err}") from None
+    if not any(p.requires_grad for p in model.parameters()):
+        raise UsageError(
+            f"model {cfg.model!r} has no learnable parameters, so there is nothing to "
+            "train; evaluate it directly (dicc eval)"
+        )
+    if min(cfg.crop) < model.min_size:
+        raise UsageError(
+            f"crop {cfg.crop[0]}x{cfg.crop[1]} is too small for {cfg.model}, whose inputs "
+            f"must be at least {model.min_size}x{model.min_size}: pass --crop H W with H and "
+            f"W >= {model.min_size}"
+        )
+    if cfg.init and not cfg.resume:
+        note = checkpoint.init_from(model, cfg.init, cfg.init_strict)
+        if is_main:
+            print(note)
+    return model.to(device).train()
+
