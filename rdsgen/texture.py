@@ -79,6 +79,7 @@ def _dots(rng: np.random.Generator, params: RDSParams, shape: tuple[int, int, in
 @functools.cache
 def _photo(name: str) -> np.ndarray:
     """A scikit-image photo as grey uint8, loaded once per process."""
+    # scikit-image's data module is slow to import: only for the photo texture
     from skimage import data
 
     image = getattr(data, name)()
