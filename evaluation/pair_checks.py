@@ -23,6 +23,9 @@ MIN_MATCHES = 30  # fewer consistent matches than this: too little texture to ju
 ROW_TOLERANCE_PX = 1.0  # rectification error a network trained on rectified data absorbs
 CONSISTENT_SHARE = 0.5  # rectified: at least half the matches lie within 1.5 px of one row
 SATURATION_SHARE = 0.02  # more than this share of pixels at >= 95 % of max_disp: clipped
+# ORB finds no keypoint within its edge threshold (31 px) of a border, and its pyramid
+# resize fails outright on a 1-pixel side: views smaller than this are not matched at all.
+MIN_SIDE = 2 * 31 + 1
 
 
 @dataclass(frozen=True)
@@ -32,9 +35,11 @@ class MatchStats:
     ``vertical_offset``: median of y_left - y_right. ``vertical_spread``: median absolute
     deviation of it. ``consistent``: share of matches within 1.5 px of the median row offset.
     ``disparity_median`` / ``disparity_p95``: x_left - x_right over the consistent matches.
+    ``too_small``: the views are under :data:`MIN_SIDE` pixels a side, so nothing was matched.
     """
 
     matches: int
+    too_small: bool = False
     vertical_offset: float | None = None
     vertical_spread: float | None = None
     consistent: float | None = None
@@ -51,10 +56,14 @@ def grey_u8(image) -> np.ndarray:
 
 
 def match_stats(left, right) -> MatchStats:
-    """ORB matches (cross-checked) between the views; see :class:`MatchStats`."""
-    orb = cv2.ORB_create(nfeatures=MAX_FEATURES)
-    points_l, desc_l = orb.detectAndCompute(grey_u8(left), None)
-    points_r, desc_r = orb.detectAndCompute(grey_u8(right), None)
+    """ORB matches (cross-checked) between the (3, H, W) or (H, W) views in [0, 1]; see
+    :class:`MatchStats`."""
+    grey_l, grey_r = grey_u8(left), grey_u8(right)
+    if min(*grey_l.shape, *grey_r.shape) < MIN_SIDE:
+        return MatchStats(matches=0, too_small=True)
+    orb = cv2.ORB_create(nfeatures=MAX_FEATURES, edgeThreshold=MIN_SIDE // 2)
+    points_l, desc_l = orb.detectAndCompute(grey_l, None)
+    points_r, desc_r = orb.detectAndCompute(grey_r, None)
     if desc_l is None or desc_r is None:
         return MatchStats(matches=0)
     matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(desc_l, desc_r)
@@ -78,6 +87,9 @@ def match_stats(left, right) -> MatchStats:
 
 def pair_warnings(stats: MatchStats, max_disp: float) -> list[str]:
     """One-line warnings (problem and fix) that the match statistics call for."""
+    if stats.too_small:
+        return [f"the views are under {MIN_SIDE} px a side, too small for feature matches: "
+                "cannot check rectification or the disparity range (--no-check skips this)"]
     if stats.vertical_offset is None:
         return [f"only {stats.matches} feature matches between the views: cannot check "
                 "rectification or the disparity range (low texture?)"]

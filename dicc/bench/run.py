@@ -41,7 +41,7 @@ from dicc import __version__
 from dicc.bench.measure import Task, measure, measure_peak, save_pair
 from dicc.devices import PRECISIONS, pick_device
 from dicc.errors import UsageError
-from dicc.files import write_json
+from dicc.files import check_target, write_json
 from dicc.hub.checkpoint import read_sidecar
 from dicc.models.layers import count_parameters
 from dicc.models.registry import build_model, list_models, runs_on
@@ -125,6 +125,34 @@ def parse_size(text: str) -> BenchSize:
     if min(height, width, max_disp) <= 0:
         raise UsageError(f"size {text!r} has a zero side or disparity: use positive numbers")
     return BenchSize(height, width, max_disp)
+
+
+def min_bytes(size: BenchSize) -> int:
+    """A lower bound on the memory (bytes) one forward pass at `size` needs: the two float32
+    RGB views, (2, 3, H, W), and a float32 cost volume of D/3 candidates on the 1/3 grid,
+    (H/3, W/3, D/3); every model holds at least these (SGBM's own volume is larger)."""
+    pixels = size.height * size.width
+    return 4 * (2 * 3 * pixels + pixels * size.max_disp // 27)
+
+
+def physical_memory() -> int | None:
+    """This machine's physical memory in bytes (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # no sysconf (Windows) or no such name
+        return None
+
+
+def check_fits(size: BenchSize) -> BenchSize:
+    """`size` if its :func:`min_bytes` fit in physical memory; a one-line UsageError naming
+    the estimate and the limit otherwise (before an input is generated, not after a swap
+    storm or the OOM killer)."""
+    need, limit = min_bytes(size), physical_memory()
+    if limit is not None and need > limit:
+        raise UsageError(f"size {size.label} needs at least {need / 2**30:.1f} GiB (the two "
+                         f"views and the 1/3-grid cost volume) but this machine has "
+                         f"{limit / 2**30:.1f} GiB: use a smaller size or disparity")
+    return size
 
 
 def _value(text: str) -> Any:
@@ -232,7 +260,7 @@ def _row_key(row: dict[str, Any]) -> tuple:
 def plan(config: BenchConfig) -> list[tuple[BenchSize, BenchCase, str]]:
     """(size, case, precision) of every measurement, references first within a size (so that
     every other row can be compared with its reference as soon as it is measured)."""
-    sizes = [parse_size(s) for s in config.sizes]
+    sizes = [check_fits(parse_size(s)) for s in config.sizes]
     cases = [parse_case(c) for c in config.cases]
     tasks = []
     for size in sizes:
@@ -282,6 +310,11 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
     _check_device(config.device)
     if config.repeats < 1 or config.warmup < 0:
         raise UsageError("--repeats must be at least 1 and --warmup at least 0")
+    if config.threads is not None and config.threads < 1:
+        raise UsageError(f"--threads must be at least 1, got {config.threads}; omit it for "
+                         "torch's and OpenCV's own default")
+    if config.json:
+        check_target(config.json)  # a folder or FIFO stops the run here, not after a row
     if config.checkpoint:
         read_sidecar(config.checkpoint)  # a bad path stops the run here, not in every row
     tasks = plan(config)
@@ -290,7 +323,7 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
                 "commands": [config.command], "config": asdict(config), "peaks": [], "rows": []}
     done, kept = {}, []
     if config.resume and config.json and Path(config.json).is_file():
-        old = json.loads(Path(config.json).read_text())
+        old = read_document(config.json)
         done = {_row_key(r): r for r in old.get("rows", []) if not r.get("error")}
         document["peaks"] = old.get("peaks", [])
         # Rows of earlier commands that this one does not plan stay, so that one file (and
@@ -367,6 +400,27 @@ def _check_device(device: str) -> None:
     if device == "auto":
         raise UsageError("--device auto: name the device to measure, cpu or cuda[:N]")
     pick_device(device)
+
+
+_ROW_KEYS = {"case", "size", "precision", "device", "threads"}  # what _row_key reads
+
+
+def read_document(path: str | Path) -> dict[str, Any]:
+    """The bench JSON at `path` (for --resume); a one-line UsageError when it is not JSON or
+    not a bench document (an object whose ``rows`` are objects with the row keys)."""
+    try:
+        document = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise UsageError(f"--json {path} cannot be resumed: it is not readable JSON ({err}); "
+                         "name another file or drop --resume") from None
+    rows = document.get("rows") if isinstance(document, dict) else None
+    if not isinstance(rows, list) or not all(
+        isinstance(row, dict) and _ROW_KEYS <= row.keys() for row in rows
+    ):
+        raise UsageError(f"--json {path} cannot be resumed: it is not a dicc bench file (rows "
+                         "with case, size, precision, device, threads); name another file or "
+                         "drop --resume")
+    return document
 
 
 def write_document(document: dict[str, Any], path: str | Path) -> Path:

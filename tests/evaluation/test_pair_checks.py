@@ -65,3 +65,12 @@ def test_saturation_is_flagged_only_above_its_share():
     assert pair_checks.saturation_warning(disp, 100) is None
     disp.flat[: int(pair_checks.SATURATION_SHARE * disp.size) + 1] = 99.0
     assert "raise --max-disp" in pair_checks.saturation_warning(disp, 100)
+
+
+@pytest.mark.parametrize("shape", [(3, 1, 1), (3, 1, 200), (3, 200, 1), (3, 40, 128)])
+def test_views_too_small_for_features_are_not_matched(shape):
+    views = np.random.default_rng(0).random(shape, dtype=np.float32)
+    stats = pair_checks.match_stats(views, views)  # ORB's resize failed on a 1-pixel side
+    assert stats.too_small and stats.matches == 0
+    (warning,) = pair_checks.pair_warnings(stats, 96)
+    assert warning.startswith(f"the views are under {pair_checks.MIN_SIDE} px a side")

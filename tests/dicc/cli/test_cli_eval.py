@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -64,3 +65,30 @@ def test_the_command_exits_2_without_a_traceback():
     )
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert done.stderr.startswith("dicc eval: error: kitti2015: root /nowhere is not a folder")
+
+
+# ---------------------------------------------------------------- issue 11: reliability
+
+
+@pytest.mark.parametrize("kind", ["fifo", "folder", "below a file"])
+def test_an_unwritable_out_is_refused_before_evaluating(kind, rds_file, tmp_path, capsys):
+    out = {"fifo": tmp_path / "r.json", "folder": tmp_path / "r.json",
+           "below a file": tmp_path / "notes.txt" / "r.json"}[kind]
+    if kind == "fifo":
+        os.mkfifo(out)
+    elif kind == "folder":
+        out.mkdir()
+    else:
+        out.parent.write_text("keep me")
+    argv = ["eval", "--model", "ssd", "--data", str(rds_file), "--limit", "1", "--device", "cpu",
+            "--kitti-submission", str(tmp_path / "sub"), "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dicc eval: error: ") and str(out) in err and err.count("\n") == 1
+    assert not (tmp_path / "sub").exists()  # refused before the first frame
+    assert {"fifo": out.is_fifo, "folder": out.is_dir, "below a file": out.parent.is_file}[kind]()
+
+
+def test_an_unknown_device_is_one_line(usage_error):
+    error = usage_error("eval", "--model", "sgbm", "--data", "motorcycle", "--device", "tpu")
+    assert "unknown device 'tpu': use cpu, cuda, cuda:N or auto" in error

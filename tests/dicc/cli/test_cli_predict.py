@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import skimage.data
@@ -79,3 +81,72 @@ def test_refusals_are_one_line_and_exit_2(scene, tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("dicc predict: error: ") and message in err, err
         assert err.count("\n") == 1
+
+
+# ---------------------------------------------------------------- issue 11: reliability
+
+
+@pytest.mark.parametrize(("flag", "kind"), [("--out", "fifo"), ("--out", "folder"),
+                                          ("--npy", "fifo")])
+def test_an_output_that_is_not_a_file_is_refused_before_any_work(flag, kind, tmp_path,
+                                                                   write_pair, capsys):
+    left, right = write_pair(tmp_path / "in", 40, 128)
+    bad = tmp_path / f"bad{'.png' if flag == '--out' else '.npy'}"
+    if kind == "fifo":
+        os.mkfifo(bad)
+    else:
+        bad.mkdir()
+    outputs = {"--out": tmp_path / "ok.png", "--npy": tmp_path / "ok.npy", flag: bad}
+    assert main(["predict", str(left), str(right), "--model", "sgbm", "--no-check",
+                 "--out", str(outputs["--out"]), "--npy", str(outputs["--npy"])]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith(f"dicc predict: error: {bad}") and error.count("\n") == 1, error
+    assert (bad.is_fifo() if kind == "fifo" else bad.is_dir())  # left as it was
+    assert not (tmp_path / "ok.png").exists() and not (tmp_path / "ok.npy").exists()
+
+
+def test_sgbm_predicts_a_pair_narrower_than_its_default_range(tmp_path, write_pair,
+                                                             monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    left, right = write_pair(tmp_path, 40, 128)  # 128 px wide, default range 192 px
+    assert main(["predict", str(left), str(right), "--model", "sgbm", "--out", "x.png"]) == 0
+    with Image.open(tmp_path / "x.png") as image:
+        assert image.format == "PNG"
+
+
+def test_a_pair_below_the_models_minimum_size_is_one_line(tmp_path, write_pair, usage_error):
+    left, right = write_pair(tmp_path, 1, 1)
+    error = usage_error("predict", left, right, "--model", "sgbm", "--out", "x.png")
+    assert "sgbm needs images of at least 21x21 pixels, got 1x1" in error
+    assert "use a larger crop or upsample the pair" in error
+
+
+def test_an_unknown_device_is_one_line(tmp_path, write_pair, usage_error):
+    left, right = write_pair(tmp_path, 40, 128)
+    error = usage_error("predict", left, right, "--model", "sgbm", "--device", "tpu")
+    assert "unknown device 'tpu': use cpu, cuda, cuda:N or auto" in error
+
+
+def test_more_refusals_before_any_work(tmp_path, write_pair, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    left, right = map(str, write_pair(tmp_path / "pairs" / "a", 40, 128, ("im0.png", "im1.png")))
+    write_pair(tmp_path / "pairs" / "b", 40, 128, ("im0.png", "other.png"))
+    cases = [
+        # a left image without its right view is not silently skipped
+        ([str(tmp_path / "pairs"), "--model", "sgbm"], "no right view for b/im0.png"),
+        # 0 meant the default 192 here while eval refused it: one rule
+        ([left, right, "--model", "sgbm", "--max-disp", "0"],
+         "--max-disp must be a positive number of pixels, got 0"),
+        # the entropy picture would replace the disparity picture
+        ([left, right, "--model", "ssd", "--out", "x.png", "--entropy", "x.png"],
+         "--entropy and --out both name x.png"),
+        ([str(tmp_path / "pairs" / "a"), "--model", "sgbm", "--out-dir", left],
+         "is a file, not a folder"),
+    ]
+    for argv, message in cases:
+        assert main(["predict", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("dicc predict: error: ") and message in err, err
+        assert err.count("\n") == 1, err
+    assert sorted(p.name for p in tmp_path.rglob("*.png")) == ["im0.png", "im0.png", "im1.png",
+                                                              "other.png"]
