@@ -4,7 +4,8 @@ Each process opens its own read-only handle on first access (DataLoader workers 
 open handles are closed before a fork and never pickled. Readers share HDF5's lock, so any number of
 processes can read the file at once; where the lock cannot be taken (a writer holds it, or the
 file system does not lock) the file is opened without locking. Opening checks the split's
-dtypes and shapes and the params against the README's HDF5 schema before any pixel is read.
+dtypes and shapes and the params against the README's HDF5 schema before any pixel is read,
+and has rdsgen check that a linked merge's shards are in place.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from dicc.datasets.base import StereoDataset, Transform
 from dicc.datasets.errors import DatasetError
 from dicc.datasets.io import MAX_SIDE, check_size
 from dicc.datasets.sample import Sample, make_sample
+from dicc.errors import UsageError
+from rdsgen.io import check_links
 
 DTYPES = {
     "left": np.dtype(np.uint8),
@@ -111,6 +114,9 @@ class RDSDataset(StereoDataset):
                 raise DatasetError(f"rds: {self.path} {split!r} is not a group; {_REGENERATE}")
             self._length = self._check_group(group, split)
             self.seed = handle.attrs.get("seed")
+            linked = "links" in handle.attrs or group["left"].is_virtual
+        if linked:
+            self._check_links()
         if max_disp is None:
             if "max_disp" not in self.params:
                 raise DatasetError(f"rds: {self.path} params have no max_disp; pass max_disp=")
@@ -169,6 +175,15 @@ class RDSDataset(StereoDataset):
                 f"expected integers ({length},); {_REGENERATE}"
             )
         return length
+
+    def _check_links(self) -> None:
+        """Refuse a linked merge (``rdsgen --merge`` without ``--copy``) whose shards are
+        missing or replaced: HDF5 would read zeros or another file's frames instead. Only
+        linked files are checked, as rdsgen opens the file again with HDF5's locking."""
+        try:
+            check_links(self.path)
+        except UsageError as err:
+            raise DatasetError(f"rds: {err}") from None
 
     def _dataset(self, group: h5py.Group, split: str, name: str) -> h5py.Dataset:
         """Dataset ``name`` of ``group``, or a DatasetError if it is missing (or a dangling

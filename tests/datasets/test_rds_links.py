@@ -1,0 +1,95 @@
+"""A linked merge (``rdsgen --merge`` without ``--copy``) read by the RDS loader: HDF5 reads
+zeros for a virtual dataset whose shard is missing, so the loader has rdsgen check the links
+first (issue 11, item 4)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from dicc.datasets import DatasetError, RDSDataset, get_dataset
+
+TINY = ["--height", "32", "--width", "64", "--max-disp", "16", "--min-disp", "2"]
+TINY += ["--workers", "1", "--n", "6"]
+
+
+def rdsgen(*args: str, cwd: Path) -> None:
+    subprocess.run(
+        [sys.executable, "-m", "rdsgen.cli", *args],
+        cwd=cwd,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+
+
+@pytest.fixture(scope="module")
+def linked(tmp_path_factory) -> Path:
+    """A folder with shards s1.h5, s2.h5 (6 frames of 32 x 64 in all) and their linked merge
+    merged.h5, plus other.h5: shard 1/2 of another seed."""
+    folder = tmp_path_factory.mktemp("linked")
+    for k in (1, 2):
+        rdsgen(*TINY, "--shard", f"{k}/2", "--out", f"s{k}.h5", cwd=folder)
+    rdsgen(*TINY, "--seed", "5", "--shard", "1/2", "--out", "other.h5", cwd=folder)
+    rdsgen("--merge", "s1.h5", "s2.h5", "--out", "merged.h5", cwd=folder)
+    return folder
+
+
+def test_the_merge_reads_the_shards_frames_and_moves_with_them(linked, tmp_path):
+    moved = tmp_path / "moved"
+    shutil.copytree(linked, moved)  # the shards are linked by paths relative to the merge
+    ds = get_dataset("rds", root=moved / "merged.h5", split="train")
+    with h5py.File(moved / "s1.h5") as shard:
+        expected = shard["train/left"][0]
+    np.testing.assert_allclose(ds[0]["left"][0].numpy() * 255, expected, atol=1e-3)
+    assert ds[0]["left"].max() > 0 and ds.max_disp == 16
+
+
+def test_a_merge_moved_away_from_its_shards_is_refused_with_one_line(linked, tmp_path):
+    shutil.copy(linked / "merged.h5", tmp_path / "merged.h5")
+    with pytest.raises(DatasetError) as caught:
+        RDSDataset(tmp_path / "merged.h5", split="train")
+    message = str(caught.value)
+    assert "\n" not in message and str(tmp_path / "merged.h5") in message
+    assert "s1.h5" in message and "missing" in message and "--copy" in message
+
+
+def test_a_replaced_shard_is_refused(linked, tmp_path):
+    moved = tmp_path / "moved"
+    shutil.copytree(linked, moved)
+    shutil.copy(moved / "other.h5", moved / "s1.h5")  # same name, other frames
+    with pytest.raises(DatasetError, match=r"merged\.h5 links .*s1\.h5.*not the shard"):
+        RDSDataset(moved / "merged.h5", split="test")
+
+
+RDSGEN_BUG = pytest.mark.xfail(
+    strict=True,
+    raises=(TypeError, RecursionError),
+    reason="rdsgen.io._check_links lets TypeError / RecursionError out for these (reported "
+    "to the rdsgen owner); remove this mark once it turns them into UsageError",
+)
+
+
+@pytest.mark.parametrize(
+    "links",
+    [
+        "not json",
+        '{"file": "s1.h5"}',
+        '[{"file": "s1.h5"}]',
+        pytest.param('[{"file": 5, "fingerprint": "x"}]', marks=RDSGEN_BUG),
+        pytest.param("[" * 100_000 + "]" * 100_000, marks=RDSGEN_BUG, id="deeply-nested"),
+    ],
+)
+def test_a_corrupt_links_attribute_is_one_line(linked, tmp_path, links):
+    moved = tmp_path / "moved"
+    shutil.copytree(linked, moved)
+    with h5py.File(moved / "merged.h5", "a") as handle:
+        handle.attrs["links"] = links
+    with pytest.raises(DatasetError, match=r"merged\.h5 has a corrupt 'links' attribute"):
+        RDSDataset(moved / "merged.h5")
