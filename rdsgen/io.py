@@ -2,8 +2,10 @@
 
 Layout: groups ``train`` and ``test`` hold (N, H, W) datasets ``left``, ``right`` (uint8),
 ``disp_left``, ``disp_right`` (float32, pixels), ``occ_left``, ``occ_right``, ``hole_left``,
-``hole_right`` (bool) and ``frame_seed`` (N,) int64. Train holds frame indices
-0..n_train-1, test the rest. Root attributes: ``params`` (RDSParams JSON), ``seed``,
+``hole_right`` (bool) and ``frame_seed`` (N,) int64; when parameters vary per frame
+(``params["vary"]``), also ``frame_params/<name>`` (N,) for each varied parameter: the value
+drawn for that frame (int64, float64, or ASCII bytes for texture). Train holds frame
+indices 0..n_train-1, test the rest. Root attributes: ``params`` (RDSParams JSON), ``seed``,
 ``version``; a shard file also has ``shard`` = "K/N", a linked merge ``links`` (see
 merge_shards).
 
@@ -23,12 +25,13 @@ import re
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import h5py
 import numpy as np
 
 from rdsgen import __version__
-from rdsgen.config import RDSParams
+from rdsgen.config import VARIABLE, RDSParams, Value
 from rdsgen.errors import UsageError
 from rdsgen.files import AtomicOutput
 from rdsgen.frame import FRAME_KEYS, generate_frame
@@ -37,6 +40,7 @@ GROUPS = ("train", "test")
 DTYPES = {"left": np.uint8, "right": np.uint8, "disp_left": np.float32,
           "disp_right": np.float32, "occ_left": np.bool_, "occ_right": np.bool_,
           "hole_left": np.bool_, "hole_right": np.bool_}
+PARAM_DTYPES = {int: np.dtype(np.int64), float: np.dtype(np.float64), str: np.dtype("S16")}
 # Level 1 compresses dots and (quantised) disparities nearly as well as level 6 at a third
 # of the time; compression is the second cost after rendering.
 GZIP_LEVEL = 1
@@ -64,6 +68,21 @@ def locate(params: RDSParams, index: int) -> tuple[str, int]:
     if index < params.n_train:
         return "train", index
     return "test", index - params.n_train
+
+
+class Encoded(NamedTuple):
+    """One frame ready to store: global index, frame seed, compressed chunks
+    (encode_chunks) and the values drawn for the varied parameters (name -> value)."""
+
+    index: int
+    seed: int
+    chunks: dict[str, bytes]
+    drawn: dict[str, Value]
+
+
+def param_dtype(params: RDSParams, name: str) -> np.dtype:
+    """dtype of the frame_params/<name> table."""
+    return PARAM_DTYPES[type(getattr(params, name))]
 
 
 def encode_chunks(frame: dict[str, np.ndarray]) -> dict[str, bytes]:
@@ -143,7 +162,7 @@ class DatasetWriter:
 
         with DatasetWriter(path, params) as w:
             for i in range(params.n):
-                w.write(i, encode_chunks(frame_i), seed_i)
+                w.write(Encoded(i, seed_i, encode_chunks(frame_i), drawn_i))
             size = w.commit()
 
     Frames must come in increasing index order for the file bytes to be reproducible.
@@ -174,6 +193,7 @@ class DatasetWriter:
         _write_header(f, p, self.shard)
         self._groups = {}
         self._seeds = {}
+        self._drawn = {}
         for group in GROUPS:
             positions = _group_slice(p, self.indices, group)
             g = f.create_group(group)
@@ -186,14 +206,18 @@ class DatasetWriter:
                                  track_times=False)
             self._groups[group] = (g, positions.start)
             self._seeds[group] = np.zeros(len(positions), np.int64)
+            self._drawn[group] = {name: np.zeros(len(positions), param_dtype(p, name))
+                                  for name, _ in p.vary}
 
-    def write(self, index: int, chunks: dict[str, bytes], seed: int) -> None:
-        """Store global frame `index` from its encoded chunks (encode_chunks)."""
-        group, pos = locate(self.params, index)
+    def write(self, frame: Encoded) -> None:
+        """Store one frame."""
+        group, pos = locate(self.params, frame.index)
         g, first = self._groups[group]
         for key in FRAME_KEYS:
-            g[key].id.write_direct_chunk((pos - first, 0, 0), chunks[key])
-        self._seeds[group][pos - first] = seed
+            g[key].id.write_direct_chunk((pos - first, 0, 0), frame.chunks[key])
+        self._seeds[group][pos - first] = frame.seed
+        for name, table in self._drawn[group].items():
+            table[pos - first] = frame.drawn[name]
         self._written += 1
 
     def commit(self) -> int:
@@ -201,8 +225,15 @@ class DatasetWriter:
         if self._written != len(self.indices):
             raise RuntimeError(f"wrote {self._written} of {len(self.indices)} frames")
         for group, (g, _) in self._groups.items():
-            g.create_dataset("frame_seed", data=self._seeds[group], track_times=False)
+            _write_tables(g, self._seeds[group], self._drawn[group])
         return self._atomic.commit()
+
+
+def _write_tables(g: h5py.Group, seeds: np.ndarray, drawn: dict[str, np.ndarray]) -> None:
+    """The per-frame tables of a group: frame_seed, and frame_params when something varies."""
+    g.create_dataset("frame_seed", data=seeds, track_times=False)
+    for name, table in drawn.items():
+        g.create_dataset(f"frame_params/{name}", data=table, track_times=False)
 
 
 def _open_rds(path: str | Path) -> h5py.File:
@@ -246,7 +277,9 @@ def _check_links(f: h5py.File, path: Path) -> None:
         return
     try:
         names = {link["file"]: link["fingerprint"] for link in json.loads(links)}
-    except (ValueError, TypeError, KeyError):
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in names.items()):
+            raise TypeError("links name files by text")
+    except (ValueError, TypeError, KeyError, RecursionError):  # deep JSON: RecursionError
         raise UsageError(f"{path} has a corrupt 'links' attribute; merge its shards "
                          "again") from None
     for name, fingerprint in names.items():
@@ -286,6 +319,25 @@ def read_frame(path: str | Path, split: str, index: int) -> dict[str, np.ndarray
         return {key: f[split][key][index] for key in FRAME_KEYS}
 
 
+def read_frame_params(path: str | Path, split: str) -> dict[str, np.ndarray]:
+    """The parameters of every frame of group `split`: name -> (N,) array for each
+    per-frame parameter (config.VARIABLE), drawn ones from ``frame_params`` and the others
+    repeated from the params; texture as str."""
+    with _open_rds(path) as f:
+        params = RDSParams.from_json(f.attrs["params"])
+        group = f[split]
+        n = group["frame_seed"].shape[0]
+        varied = dict(params.vary)
+        out = {}
+        for name in VARIABLE:
+            if name in varied:
+                table = group[f"frame_params/{name}"][()]
+                out[name] = table.astype(str) if table.dtype.kind == "S" else table
+            else:
+                out[name] = np.full(n, getattr(params, name))
+        return out
+
+
 def regenerate_frame(path: str | Path, split: str, index: int) -> dict[str, np.ndarray]:
     """Render frame `index` of group `split` again from the file's params and seed alone."""
     with _open_rds(path) as f:
@@ -299,8 +351,10 @@ def _check_shard(f: h5py.File, path: Path, params: RDSParams, shard: tuple[int, 
     indices = shard_range(params.n, shard)
     for group in GROUPS:
         frames = len(_group_slice(params, indices, group))
-        for key, dtype in (*DTYPES.items(), ("frame_seed", np.int64)):
-            shape = (frames,) if key == "frame_seed" else (frames, params.height, params.width)
+        tables = {"frame_seed": np.int64, **{f"frame_params/{name}": param_dtype(params, name)
+                                             for name, _ in params.vary}}
+        for key, dtype in (*DTYPES.items(), *tables.items()):
+            shape = (frames,) if key in tables else (frames, params.height, params.width)
             ds = f.get(f"{group}/{key}")
             if not isinstance(ds, h5py.Dataset) or ds.shape != shape or ds.dtype != dtype:
                 raise UsageError(f"{path} has no {group}/{key} dataset of shape {shape}; it is "
@@ -396,7 +450,8 @@ def _copy_chunks(writer: DatasetWriter, params: RDSParams, path: Path, indices: 
                     raise UsageError(f"{path}: chunk {group}/{key}[{pos}] is stored unfiltered; "
                                      "it was not written by this rdsgen")
                 chunks[key] = data
-            writer.write(i, chunks, int(f[group]["frame_seed"][pos]))
+            drawn = {name: f[group][f"frame_params/{name}"][pos] for name, _ in params.vary}
+            writer.write(Encoded(i, int(f[group]["frame_seed"][pos]), chunks, drawn))
 
 
 def _link_group(g: h5py.Group, group: str, params: RDSParams, paths: list[Path],
@@ -415,8 +470,13 @@ def _link_group(g: h5py.Group, group: str, params: RDSParams, paths: list[Path],
                                                               shape=(m, *shape))
                 start += m
         g.create_virtual_dataset(key, layout, fillvalue=0)
-    seeds = []
+    # The per-frame tables are small: copied, so that they read like a one-machine run's.
+    tables = ["frame_seed", *(f"frame_params/{name}" for name, _ in params.vary)]
+    parts_of: dict[str, list[np.ndarray]] = {table: [] for table in tables}
     for path in paths:
         with h5py.File(path, "r") as f:
-            seeds.append(f[group]["frame_seed"][:])
-    g.create_dataset("frame_seed", data=np.concatenate(seeds), track_times=False)
+            for table in tables:
+                parts_of[table].append(f[group][table][()])
+    joined = {table: np.concatenate(arrays) for table, arrays in parts_of.items()}
+    seeds = joined.pop("frame_seed")
+    _write_tables(g, seeds, {table.split("/", 1)[1]: a for table, a in joined.items()})

@@ -68,22 +68,14 @@ def test_a_replaced_shard_is_refused(linked, tmp_path):
         RDSDataset(moved / "merged.h5", split="test")
 
 
-RDSGEN_BUG = pytest.mark.xfail(
-    strict=True,
-    raises=(TypeError, RecursionError),
-    reason="rdsgen.io._check_links lets TypeError / RecursionError out for these (reported "
-    "to the rdsgen owner); remove this mark once it turns them into UsageError",
-)
-
-
 @pytest.mark.parametrize(
     "links",
     [
         "not json",
         '{"file": "s1.h5"}',
         '[{"file": "s1.h5"}]',
-        pytest.param('[{"file": 5, "fingerprint": "x"}]', marks=RDSGEN_BUG),
-        pytest.param("[" * 100_000 + "]" * 100_000, marks=RDSGEN_BUG, id="deeply-nested"),
+        '[{"file": 5, "fingerprint": "x"}]',
+        pytest.param("[" * 100_000 + "]" * 100_000, id="deeply-nested"),
     ],
 )
 def test_a_corrupt_links_attribute_is_one_line(linked, tmp_path, links):
