@@ -35,12 +35,13 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("--size", type=_size, default=(96, 192), metavar="HxW",
         help="example input size, pixels (default 96x192; with --static the fixed size)")
     add("--max-disp", type=int, metavar="D", help="maximum disparity (default: the model's)")
-    add("--opset", type=int, help="ONNX opset (default 18, the exporter's own)")
+    add("--opset", type=int, help="ONNX opset, 18 to 23 (default 18, the exporter's own)")
     add("--static", action="store_true", help="fix batch 1 and the example size")
     add("--matching-impl", default="split", metavar="IMPL",
         help="how DICC's Matching Net is exported: split (default) or plain")
     add("--no-check", dest="check", action="store_false", help="skip the onnxruntime check")
-    add("--tolerance", type=float, default=1e-3, help="largest accepted disp difference, px")
+    add("--tolerance", type=float, default=1e-3,
+        help="largest accepted disp difference, px (>= 0; default 1e-3)")
     add("--allow-untrained", action="store_true",
         help="accept a learnable model with fresh weights (for smoke tests)")
     parser.set_defaults(func=run)
@@ -53,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
 
     config = ExportConfig(
         model=args.model, out=args.out, height=args.size[0], width=args.size[1],
-        max_disp=args.max_disp, opset=args.opset or DEFAULT_OPSET, dynamic=not args.static,
+        max_disp=args.max_disp, opset=DEFAULT_OPSET if args.opset is None else args.opset,
+        dynamic=not args.static,
         matching_impl=args.matching_impl, check=args.check, tolerance=args.tolerance,
         allow_untrained=args.allow_untrained,
     )
@@ -63,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"dicc export: error: {err}")
         return 1
     shape = "dynamic batch, H, W" if config.dynamic else f"1x3x{config.height}x{config.width}"
-    print(f"wrote {result.path} (opset {config.opset}, {shape}; outputs "
+    print(f"wrote {result.path} (opset {result.opset}, {shape}; outputs "
           f"{', '.join(result.outputs)})")
     if result.check_skipped:
         print(f"not checked: {result.check_skipped}")

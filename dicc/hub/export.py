@@ -14,8 +14,7 @@ Needs the ``onnx`` extra (onnx, onnxscript; onnxruntime for the check):
 
 from __future__ import annotations
 
-import os
-import tempfile
+import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,10 +23,15 @@ import torch
 from torch import Tensor, nn
 
 from dicc.errors import UsageError
+from dicc.files import atomic_write, check_target
 from dicc.hub.resolve import resolve_model
 from dicc.models.stereo import CostVolumeModel
 
 DEFAULT_OPSET = 18  # the dynamo exporter's native opset; onnxruntime >= 1.14 runs it
+# The opsets the exporter writes: its own, and later ones through onnxscript's version
+# converter up to torch.onnx's ONNX_MAX_OPSET (23 in torch 2.13). Below 18 the converter gives
+# up silently and the graph stays at 18, so those are refused rather than mislabelled.
+MIN_OPSET, MAX_OPSET = DEFAULT_OPSET, 23
 EXPORT_IMPLS = ("split", "plain")
 
 
@@ -60,6 +64,7 @@ class ExportMismatch(RuntimeError):
 class ExportResult:
     path: Path
     outputs: tuple[str, ...]
+    opset: int  # the opset of the graph as written
     checks: list[tuple[tuple[int, int], dict[str, float]]] = field(default_factory=list)
     check_skipped: str = ""  # why the onnxruntime check did not run
 
@@ -78,6 +83,18 @@ class ExportedStereo(nn.Module):
     def forward(self, left: Tensor, right: Tensor) -> tuple[Tensor, ...]:
         out = self.model(left, right)
         return tuple(out[key] for key in self.outputs)
+
+
+def _validate(config: ExportConfig) -> None:
+    """UsageError (one line) for an opset the exporter cannot write, a tolerance that would
+    turn the check off, or an output path that is a folder or a device."""
+    if not MIN_OPSET <= config.opset <= MAX_OPSET:
+        raise UsageError(f"--opset {config.opset} cannot be written by this exporter: "
+                         f"use {MIN_OPSET} to {MAX_OPSET} (default {DEFAULT_OPSET})")
+    if not (math.isfinite(config.tolerance) and config.tolerance >= 0):
+        raise UsageError(f"--tolerance must be a finite number of pixels >= 0, got "
+                         f"{config.tolerance:g}: use e.g. 1e-3, or --no-check to skip the check")
+    check_target(config.out)
 
 
 def _prepare(config: ExportConfig) -> tuple[nn.Module, tuple[str, ...]]:
@@ -104,14 +121,16 @@ def _example(height: int, width: int, seed: int = 0) -> tuple[Tensor, Tensor]:
 
 
 def export_onnx(config: ExportConfig) -> ExportResult:
-    """Export, write ``config.out`` atomically, and (if onnxruntime is installed and
-    ``check``) compare with PyTorch on ``check_sizes``."""
+    """Export, (if onnxruntime is installed and ``check``) compare with PyTorch on
+    ``check_sizes``, then write ``config.out`` atomically with the umask's mode: a failed
+    check or write leaves nothing behind. UsageError for bad options or an unwritable path."""
     try:
         import onnx  # noqa: F401 - the exporter needs both
         import onnxscript  # noqa: F401
     except ImportError as err:
         raise UsageError(f"dicc export needs the onnx extra ({err.name} is missing): "
                          "pip install 'dicc-stereo[onnx]'") from None
+    _validate(config)
     model, outputs = _prepare(config)
     wrapper = ExportedStereo(model, outputs).eval()
     example = _example(config.height, config.width)
@@ -121,36 +140,37 @@ def export_onnx(config: ExportConfig) -> ExportResult:
                 2: torch.export.Dim("height", min=model.min_size, max=8192),
                 3: torch.export.Dim("width", min=model.min_size, max=8192)}
         dynamic_shapes = {"left": dims, "right": dims}
+    with torch.no_grad(), warnings.catch_warnings():
+        # Both inputs share their Dims on purpose; the exporter warns that it noticed.
+        warnings.filterwarnings("ignore", message=".*shares the same shape constraints")
+        program = torch.onnx.export(
+            wrapper, example, dynamo=True, opset_version=config.opset,
+            input_names=["left", "right"], output_names=list(outputs),
+            dynamic_shapes=dynamic_shapes, external_data=False, verbose=False,
+        )
+    proto = program.model_proto
+    written = {entry.domain: entry.version for entry in proto.opset_import}.get("", 0)
+    if written != config.opset:
+        raise UsageError(f"the exporter wrote opset {written}, not the {config.opset} asked "
+                         f"for; nothing was written: use --opset {written}")
+    payload = proto.SerializeToString()
     out = Path(config.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with torch.no_grad(), warnings.catch_warnings():
-            # Both inputs share their Dims on purpose; the exporter warns that it noticed.
-            warnings.filterwarnings("ignore", message=".*shares the same shape constraints")
-            program = torch.onnx.export(
-                wrapper, example, dynamo=True, opset_version=config.opset,
-                input_names=["left", "right"], output_names=list(outputs),
-                dynamic_shapes=dynamic_shapes, external_data=False, verbose=False,
+    result = ExportResult(out, outputs, written)
+    if config.check:
+        _check(config, model, outputs, payload, result)
+        if result.max_diff > config.tolerance:
+            raise ExportMismatch(
+                f"onnxruntime's disparity differs from PyTorch's by {result.max_diff:.3g} px "
+                f"(tolerance {config.tolerance:g}); {out} was not written"
             )
-        program.save(tmp)
-        result = ExportResult(out, outputs)
-        if config.check:
-            _check(config, model, outputs, tmp, result)
-            if result.max_diff > config.tolerance:
-                raise ExportMismatch(
-                    f"onnxruntime's disparity differs from PyTorch's by {result.max_diff:.3g} px "
-                    f"(tolerance {config.tolerance:g}); {out} was not written"
-                )
-        os.replace(tmp, out)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    atomic_write(out, lambda f: f.write(payload))
     return result
 
 
-def _check(config: ExportConfig, model: nn.Module, outputs: tuple[str, ...], path: str,
+def _check(config: ExportConfig, model: nn.Module, outputs: tuple[str, ...], graph: bytes,
            result: ExportResult) -> None:
+    """Run the serialized `graph` in onnxruntime next to `model`; record each size's largest
+    |difference| per output in ``result.checks``."""
     try:
         import onnxruntime  # optional: the [onnx] extra
     except ImportError:
@@ -159,7 +179,7 @@ def _check(config: ExportConfig, model: nn.Module, outputs: tuple[str, ...], pat
     sizes = config.check_sizes or ((config.height, config.width),) + (
         ((config.height + model.min_size, config.width + model.min_size // 2 + 1),)
         if config.dynamic else ())
-    session = onnxruntime.InferenceSession(path, providers=["CPUExecutionProvider"])
+    session = onnxruntime.InferenceSession(graph, providers=["CPUExecutionProvider"])
     for index, (height, width) in enumerate(sizes):
         left, right = _example(height, width, seed=index + 1)
         with torch.no_grad():
