@@ -20,6 +20,7 @@ Run it on a quiet machine: other load changes every number.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 
 
@@ -70,8 +71,6 @@ def command_line(config) -> str:
 def run(args: argparse.Namespace) -> int:
     # Here, not at the top: every subcommand's parser is built on each call, and only the one
     # that runs should pay for importing torch and its code.
-    import dataclasses
-
     from dicc.bench.report import text_report, update_markdown
     from dicc.bench.run import PRESETS, QUICK_SIZES, BenchConfig, run_bench
 
