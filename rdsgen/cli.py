@@ -3,8 +3,11 @@
     rdsgen --n 2000                              # rds.h5: 1800 train + 200 test frames
     rdsgen --n 2000 --shard 2/4 --out p2.h5      # part 2 of 4 (another machine)
     rdsgen --merge p1.h5 p2.h5 p3.h5 p4.h5 --out rds.h5 [--copy]
+    rdsgen --n 2000 --preset robust              # statistics drawn per frame
+    rdsgen --n 200 --dot-size 1:4 --dot-levels 2,4,16 --texture dots,photo
 
-Every generation option is a field of RDSParams (same name, dashes for underscores). User
+Every generation option is a field of RDSParams (same name, dashes for underscores); the
+per-frame statistics also take a range LO:HI or a choice A,B,C, drawn for each frame. User
 mistakes print one line and exit with code 2; a failure of the system (a full disk, a
 worker killed) prints one line and exits with code 1.
 """
@@ -23,13 +26,11 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from rdsgen.config import RDSParams
+from rdsgen.config import PRESETS, VARIABLE, RDSParams, make_params, parse_value
 from rdsgen.errors import UsageError
 from rdsgen.files import check_target
 from rdsgen.generate import Stopped, Summary, write_dataset
 from rdsgen.io import merge_shards, split_shard
-
-_TYPES = {"int": int, "float": float, "str": str}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -44,17 +45,24 @@ class _Generation(argparse.Action):
     def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
                  values: object, option_string: str | None = None) -> None:
         setattr(namespace, self.dest, values)
-        namespace.given = (*namespace.given, option_string)
+        namespace.given = (*namespace.given, self.option_strings[0])
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="rdsgen", description=__doc__.splitlines()[0],
                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     gen = parser.add_argument_group("generation (stored in the file's params)")
-    for f in dataclasses.fields(RDSParams):
-        gen.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_TYPES[f.type],
-                         default=f.default, help=f.metadata["help"],
-                         choices=f.metadata.get("choices"), action=_Generation)
+    for f in _cli_fields():
+        choices = f.metadata.get("choices")
+        help = f.metadata["help"] + (f" ({', '.join(choices)})" if choices else "")
+        if f.name in VARIABLE:
+            help += "; or a range LO:HI, or a choice A,B,C, drawn per frame"
+        gen.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=f.default,
+                         type=_value_parser(f.name), help=help, action=_Generation)
+    gen.add_argument("--preset", choices=sorted(PRESETS), action=_Generation,
+                     help="a common mix of per-frame statistics (robust: dot sizes 1:4, "
+                     "densities 0.1:0.9, levels 2,4,16, noise 0:8, contrast 0.6:1, textures "
+                     "dots,photo); explicit options override its values")
     parser.set_defaults(given=())
     run = parser.add_argument_group("output")
     run.add_argument("--out", type=Path, help="output file (default rds.h5, or rds-KofN.h5 "
@@ -70,6 +78,29 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --merge: copy the data into a self-contained file instead "
                      "of linking the shards (HDF5 virtual datasets)")
     return parser
+
+
+def _cli_fields() -> list[dataclasses.Field]:
+    return [f for f in dataclasses.fields(RDSParams) if f.metadata.get("cli", True)]
+
+
+def _value_parser(name: str):  # noqa: ANN202 (an argparse type callable)
+    """argparse type of field `name`: its message becomes 'argument --x: MESSAGE'."""
+    def parse(text: str) -> object:
+        try:
+            return parse_value(name, text)
+        except UsageError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+    return parse
+
+
+def params_from_args(args: argparse.Namespace) -> RDSParams:
+    """RDSParams of the parsed options: the preset's values, then every option given."""
+    values = {f.name: getattr(args, f.name) for f in _cli_fields()}
+    if getattr(args, "preset", None):
+        given = {flag[2:].replace("-", "_") for flag in args.given}
+        values.update({k: v for k, v in PRESETS[args.preset].items() if k not in given})
+    return make_params(values)
 
 
 def _cpus() -> int:
@@ -148,8 +179,7 @@ def run(args: argparse.Namespace, stop: _SignalStop) -> int:
         if args.copy:
             raise UsageError("--copy applies to --merge only; drop it, or merge shards with "
                              "--merge SHARDS --copy")
-        params = RDSParams(**{f.name: getattr(args, f.name)
-                              for f in dataclasses.fields(RDSParams)})
+        params = params_from_args(args)
         if args.workers < 1:
             raise UsageError(f"--workers {args.workers} must be at least 1")
         shard = parse_shard(args.shard) if args.shard is not None else None

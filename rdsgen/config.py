@@ -3,6 +3,12 @@
 Field names are the CLI option names with underscores (``--max-disp`` -> ``max_disp``); the
 same names key the ``params`` JSON stored in each HDF5 file, so a file says exactly how to
 regenerate any of its frames.
+
+The per-frame statistics (VARIABLE) may also be drawn anew for every frame: ``vary`` maps
+such a field to a Spread (a range or a choice), and the field itself then holds the bound
+that describes the whole data set (the smallest value for ``min_*`` fields, the largest
+for the others), so that readers of ``params["max_disp"]`` still get the largest disparity.
+Without ``vary`` the JSON has no ``vary`` key, exactly as before ranges existed.
 """
 
 from __future__ import annotations
@@ -13,10 +19,48 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from rdsgen.errors import UsageError
 
 TEXTURES = ("dots", "photo")
 _TYPES = {"int": int, "float": float, "str": str}  # field annotations are strings here
+# Fields that a frame may draw from a Spread (the scene and texture statistics).
+VARIABLE = ("max_disp", "min_disp", "dot_size", "dot_density", "dot_levels", "noise",
+            "contrast", "correlation", "texture", "min_objects", "max_objects", "max_slope")
+Value = int | float | str
+
+
+@dataclass(frozen=True)
+class Spread:
+    """Values of one parameter across frames: kind "range" draws uniformly from
+    [values[0], values[1]] (integers inclusive, floats half-open), "choice" picks one of
+    `values` with equal probability."""
+
+    kind: str
+    values: tuple[Value, ...]
+
+    def draw(self, rng: np.random.Generator) -> Value:
+        """One value; exactly one draw from `rng`, so later parameters' draws do not shift."""
+        if self.kind == "choice":
+            return self.values[int(rng.integers(len(self.values)))]
+        lo, hi = self.values
+        if isinstance(lo, int):
+            return int(rng.integers(lo, hi + 1))
+        return float(rng.uniform(lo, hi))
+
+    def ends(self) -> tuple[Value, Value]:
+        """(smallest, largest) value; for strings, the first value twice."""
+        if isinstance(self.values[0], str):
+            return self.values[0], self.values[0]
+        return min(self.values), max(self.values)
+
+    def text(self) -> str:
+        """The CLI spelling: LO:HI or A,B,C."""
+        return (":" if self.kind == "range" else ",").join(map(str, self.values))
+
+    def to_json(self) -> dict[str, list[Value]]:
+        return {self.kind: list(self.values)}
 
 
 def _opt(default: Any, help: str, **extra: Any) -> Any:
@@ -49,9 +93,12 @@ class RDSParams:
     min_objects: int = _opt(1, "fewest foreground objects per frame")
     max_objects: int = _opt(5, "most foreground objects per frame")
     max_slope: float = _opt(0.5, "largest disparity gradient of a surface, pixels per pixel")
+    vary: tuple[tuple[str, Spread], ...] = _opt((), "fields drawn per frame", cli=False)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
+            if f.name == "vary":
+                continue
             value = getattr(self, f.name)
             expected = _TYPES[f.type]
             if expected is float and isinstance(value, int) and not isinstance(value, bool):
@@ -61,7 +108,36 @@ class RDSParams:
                     f"{_flag(f.name)} must be {expected.__name__}, got {value!r}; "
                     f"pass a {expected.__name__} value"
                 )
+        if self.vary:
+            # One order (by name) for every way of building the params, the JSON's included:
+            # frames draw their values in this order.
+            object.__setattr__(self, "vary", tuple(sorted(self.vary, key=lambda item: item[0])))
+            self._spread_bounds()
         _validate(self)
+
+    def _spread_bounds(self) -> None:
+        """Check each Spread and set its field to the data set's bound. Every constraint of
+        _validate bounds one field or orders two (min <= max), so checking the two corners
+        (all fields at their outer ends, then at their inner ends) checks every frame."""
+        types = {f.name: _TYPES[f.type] for f in dataclasses.fields(self) if f.name != "vary"}
+        names = [name for name, _ in self.vary]
+        _check(len(set(names)) == len(names), f"a parameter varies twice in {names}")
+        inner = {}
+        for name, spread in self.vary:
+            _check_spread(name, spread, types.get(name))
+            lo, hi = spread.ends()
+            outer, inner[name] = (lo, hi) if name.startswith("min_") else (hi, lo)
+            object.__setattr__(self, name, outer)
+        dataclasses.replace(self, vary=(), **inner)
+        for name, spread in self.vary:
+            if isinstance(spread.values[0], str):  # no order: check each value
+                for value in spread.values:
+                    dataclasses.replace(self, vary=(), **{name: value})
+
+    @property
+    def frame_fixed(self) -> bool:
+        """Every frame uses these very values (nothing is drawn per frame)."""
+        return not self.vary
 
     @property
     def n_test(self) -> int:
@@ -74,7 +150,12 @@ class RDSParams:
         return self.n - self.n_test
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """Field -> value; ``vary`` (name -> {"range" or "choice": values}) only when set."""
+        data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        data["vary"] = {name: spread.to_json() for name, spread in self.vary}
+        if not self.vary:
+            del data["vary"]
+        return data
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -85,7 +166,7 @@ class RDSParams:
         silently defaulted parameter would regenerate different frames."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
-        missing = sorted(names - set(data))
+        missing = sorted(names - set(data) - {"vary"})  # absent: nothing varies
         if unknown:
             raise UsageError(
                 f"unknown rdsgen parameter(s) {', '.join(unknown)}; "
@@ -96,7 +177,11 @@ class RDSParams:
                 f"rdsgen parameter(s) {', '.join(missing)} missing; "
                 "the file was written by another rdsgen version, use that version"
             )
-        return cls(**data)
+        vary = data.get("vary", {})
+        if not isinstance(vary, dict):
+            raise UsageError("params 'vary' is not an object; regenerate the file")
+        spreads = tuple((name, _spread_from_json(name, spec)) for name, spec in vary.items())
+        return cls(**{**data, "vary": spreads})
 
     @classmethod
     def from_json(cls, text: str) -> RDSParams:
@@ -111,6 +196,55 @@ class RDSParams:
 
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
+
+
+def _spread_from_json(name: str, spec: object) -> Spread:
+    if not (isinstance(spec, dict) and len(spec) == 1 and isinstance(values := next(
+            iter(spec.values())), list)):
+        raise UsageError(f"params 'vary' of {name!r} is not {{'range' or 'choice': [values]}}; "
+                         "regenerate the file")
+    return Spread(next(iter(spec)), tuple(values))
+
+
+def _check_spread(name: str, spread: Spread, expected: type | None) -> None:
+    """A Spread's kind, value types and order, for field `name` of type `expected`."""
+    flag = _flag(name)
+    _check(name in VARIABLE, f"{flag} cannot vary per frame; give one value")
+    _check(spread.kind in ("range", "choice"),
+           f"{flag}: a spread is a range or a choice, not {spread.kind!r}")
+    _check(all(isinstance(v, expected) and not isinstance(v, bool) for v in spread.values),
+           f"{flag} {spread.text()} must hold {expected.__name__} values")
+    if spread.kind == "choice":
+        _check(len(spread.values) >= 1, f"{flag}: a choice needs at least one value")
+        return
+    _check(expected is not str, f"{flag} {spread.text()}: a text option takes a choice A,B, "
+           "not a range")
+    _check(len(spread.values) == 2 and spread.values[0] <= spread.values[1],
+           f"{flag} {spread.text()} must be a range LO:HI with LO <= HI")
+    _check(all(math.isfinite(v) for v in spread.values),
+           f"{flag} {spread.text()} must have finite ends")
+
+
+def parse_value(name: str, text: str) -> Value | Spread:
+    """A CLI value of field `name`: one value, a range LO:HI or a choice A,B,C (only for
+    VARIABLE fields). Raises UsageError naming the option."""
+    expected = _TYPES[{f.name: f.type for f in dataclasses.fields(RDSParams)}[name]]
+    flag = _flag(name)
+    kind = "range" if ":" in text else "choice" if "," in text else None
+    if kind is not None and name not in VARIABLE:
+        raise UsageError(f"{flag} {text!r}: this option takes one value, it cannot vary per "
+                         "frame")
+    parts = text.split(":" if kind == "range" else ",") if kind else [text]
+    try:
+        values = tuple(expected(part.strip()) if expected is not str else part.strip()
+                       for part in parts)
+    except ValueError:
+        forms = (f"a {expected.__name__}" if name not in VARIABLE else
+                 f"a {expected.__name__}, a range LO:HI or a choice A,B,C")
+        raise UsageError(f"{flag} {text!r} is not {forms}") from None
+    if any(v == "" for v in values):
+        raise UsageError(f"{flag} {text!r} has an empty value; e.g. {flag} a,b")
+    return values[0] if kind is None else Spread(kind, values)
 
 
 def _check(ok: bool, message: str) -> None:
@@ -154,3 +288,27 @@ def _validate(p: RDSParams) -> None:
     # Above 1 px/px a surface would fold over itself in one of the views (the renderer inverts
     # x -> x +- d(x)/2, which must stay monotonic).
     _check(0.0 <= p.max_slope <= 1.0, f"--max-slope {p.max_slope:g} must be in [0, 1]")
+
+
+# Common mixes for `rdsgen --preset NAME`; explicit options override a preset's values.
+PRESETS: dict[str, dict[str, Value | Spread]] = {
+    # Dot sizes, densities, grey levels, noise, contrast and texture all vary per frame,
+    # so a network trained on it cannot rely on one dot statistic.
+    "robust": {
+        "dot_size": Spread("range", (1, 4)),
+        "dot_density": Spread("range", (0.1, 0.9)),
+        "dot_levels": Spread("choice", (2, 4, 16)),
+        "noise": Spread("range", (0.0, 8.0)),
+        "contrast": Spread("range", (0.6, 1.0)),
+        "texture": Spread("choice", ("dots", "photo")),
+    },
+}
+
+
+def make_params(values: dict[str, Value | Spread]) -> RDSParams:
+    """RDSParams from field -> value or Spread (what the CLI parsed)."""
+    fixed = {k: v for k, v in values.items() if not isinstance(v, Spread)}
+    vary = tuple((k, v) for k, v in values.items() if isinstance(v, Spread))
+    # A Spread's field gets its bound in RDSParams; any valid placeholder will do here.
+    placeholders = {k: getattr(RDSParams, k) for k, _ in vary}
+    return RDSParams(**fixed, **placeholders, vary=vary)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from rdsgen.config import RDSParams
@@ -14,6 +16,9 @@ from rdsgen.texture import INTENSITY_MAX, INTENSITY_MIN, make_textures
 DISP_QUANTUM = 1.0 / 256
 FRAME_KEYS = ("left", "right", "disp_left", "disp_right",
               "occ_left", "occ_right", "hole_left", "hole_right")
+# Second entropy word of the generator that draws a frame's parameters: a stream apart from
+# the frame's own default_rng(frame_seed), which therefore renders exactly as before.
+_DRAW_STREAM = 1
 
 
 def frame_seed(seed: int, index: int) -> int:
@@ -22,16 +27,28 @@ def frame_seed(seed: int, index: int) -> int:
     return int(state[0] >> np.uint64(1))
 
 
+def draw_params(params: RDSParams, frame_seed: int) -> RDSParams:
+    """The parameters of the frame with seed `frame_seed`: each ``params.vary`` Spread drawn
+    (one draw each, in ``vary`` order), the other fields as they are; `params` itself when
+    nothing varies."""
+    if not params.vary:
+        return params
+    rng = np.random.default_rng([frame_seed, _DRAW_STREAM])
+    return dataclasses.replace(params, vary=(),
+                               **{name: spread.draw(rng) for name, spread in params.vary})
+
+
 def generate_frame(params: RDSParams, frame_seed: int) -> dict[str, np.ndarray]:
-    """Render one random frame.
+    """Render one random frame, with the parameters draw_params(params, frame_seed).
 
     Returns FRAME_KEYS -> (H, W) arrays: left, right uint8 (holes exactly 0, textured pixels
     in 1..255); disp_left, disp_right float32 pixels in [min_disp, max_disp], multiples of
     DISP_QUANTUM, finite everywhere (at a hole: the surface that the pixel looks at);
     occ_*, hole_* bool. Left pixel (y, x) with disparity d matches right pixel (y, x - d).
     """
-    scene, texture_left, texture_right, rng = build_scene(params, frame_seed)
-    return render_frame(scene, texture_left, texture_right, params, rng)
+    drawn = draw_params(params, frame_seed)
+    scene, texture_left, texture_right, rng = build_scene(drawn, frame_seed)
+    return render_frame(scene, texture_left, texture_right, drawn, rng)
 
 
 def build_scene(params: RDSParams, frame_seed: int

@@ -25,8 +25,8 @@ from tqdm import tqdm
 
 from rdsgen.config import RDSParams
 from rdsgen.errors import UsageError
-from rdsgen.frame import frame_seed, generate_frame
-from rdsgen.io import DatasetWriter, encode_chunks, shard_range
+from rdsgen.frame import draw_params, frame_seed, generate_frame
+from rdsgen.io import DatasetWriter, Encoded, encode_chunks, shard_range
 
 # A lower bound of the compressed size of a frame (measured: 0.66 B/px for default dots at
 # 512x1024, 2.3 for grey noisy 1-px dots) and of the memory that rendering one takes
@@ -74,18 +74,19 @@ def _init_worker(params: RDSParams) -> None:
     _worker_params = params
 
 
-def encoded_frame(params: RDSParams, index: int) -> tuple[int, int, dict[str, bytes]]:
-    """(index, frame seed, compressed chunks) of global frame `index`."""
+def encoded_frame(params: RDSParams, index: int) -> Encoded:
+    """Global frame `index`, rendered and compressed."""
     seed = frame_seed(params.seed, index)
-    return index, seed, encode_chunks(generate_frame(params, seed))
+    drawn = draw_params(params, seed)
+    return Encoded(index, seed, encode_chunks(generate_frame(drawn, seed)),
+                   {name: getattr(drawn, name) for name, _ in params.vary})
 
 
-def _encoded_in_worker(index: int) -> tuple[int, int, dict[str, bytes]]:
+def _encoded_in_worker(index: int) -> Encoded:
     return encoded_frame(_worker_params, index)
 
 
-def _frames(params: RDSParams, indices: range, workers: int
-            ) -> Iterator[tuple[int, int, dict[str, bytes]]]:
+def _frames(params: RDSParams, indices: range, workers: int) -> Iterator[Encoded]:
     if workers == 1:
         for i in indices:
             yield encoded_frame(params, i)
@@ -167,8 +168,8 @@ def write_dataset(params: RDSParams, out: str | Path, *, workers: int = 1,
         # generator is collected.
         with bar, contextlib.closing(_frames(params, indices, workers)) as frames:
             try:
-                for index, seed, chunks in frames:
-                    writer.write(index, chunks, seed)
+                for frame in frames:
+                    writer.write(frame)
                     bar.update()
                     if (signum := stop_signal()) is not None:
                         raise Stopped(signum)

@@ -1,7 +1,8 @@
 """A PNG grid of a few frames so that a person can see what was generated.
 
 One row per frame: left, right, disp_left, disp_right (same colour scale, min_disp..max_disp),
-and the masks of each view (grey: visible in both views, red: occluded, black: hole).
+and the masks of each view (grey: visible in both views, red: occluded, black: hole). When
+parameters vary per frame, each row is labelled with the values drawn for that frame.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rdsgen.files import AtomicOutput
-from rdsgen.io import read_params
+from rdsgen.frame import FRAME_KEYS
+from rdsgen.io import read_frame_params, read_params
 
 COLUMNS = ("left", "right", "disp_left", "disp_right", "masks left", "masks right")
 
@@ -29,8 +31,10 @@ def mask_image(occ: np.ndarray, hole: np.ndarray) -> np.ndarray:
 
 
 def draw_frames(frames: Sequence[dict[str, np.ndarray]], png_path: str | Path,
-                disp_range: tuple[float, float], title: str = "") -> None:
-    """Write the grid of `frames` (generate_frame dicts) to png_path (atomically)."""
+                disp_range: tuple[float, float], title: str = "",
+                labels: Sequence[str] = ()) -> None:
+    """Write the grid of `frames` (generate_frame dicts) to png_path (atomically); `labels`
+    (one per frame, optional) are written beside each row."""
     h, w = frames[0]["left"].shape
     cell = 2.4
     fig = Figure(figsize=(cell * len(COLUMNS), cell * h / w * len(frames) + 0.6), dpi=110)
@@ -48,6 +52,8 @@ def draw_frames(frames: Sequence[dict[str, np.ndarray]], png_path: str | Path,
         for ax in row:
             ax.set_xticks([])
             ax.set_yticks([])
+    for row, label in zip(axes, labels, strict=False):
+        row[0].set_ylabel(label, fontsize=6)
     for ax, name in zip(axes[0], COLUMNS, strict=True):
         ax.set_title(name, fontsize=8)
     if title:
@@ -61,13 +67,27 @@ def draw_frames(frames: Sequence[dict[str, np.ndarray]], png_path: str | Path,
 def write_preview(h5_path: str | Path, png_path: str | Path, count: int = 4) -> None:
     """Preview the first `count` frames of an rdsgen file (train group first, then test)."""
     params = read_params(h5_path)
-    frames = []
+    frames, labels = [], []
     with h5py.File(h5_path, "r") as f:
         for split in ("train", "test"):
             group = f[split]
-            for i in range(min(count - len(frames), group["left"].shape[0])):
-                frames.append({key: group[key][i] for key in group if key != "frame_seed"})
+            shown = range(min(count - len(frames), group["left"].shape[0]))
+            frames.extend({key: group[key][i] for key in FRAME_KEYS} for i in shown)
+            if params.vary:
+                drawn = read_frame_params(h5_path, split)
+                labels.extend(frame_label(drawn, [n for n, _ in params.vary], i) for i in shown)
     texture = f"dots of {params.dot_size} px" if params.texture == "dots" else "photo"
     title = (f"{Path(h5_path).name}: {texture}, "
              f"disparity {params.min_disp:g}..{params.max_disp:g} px")
-    draw_frames(frames, png_path, (params.min_disp, params.max_disp), title)
+    if params.vary:
+        title += ", varied per frame: " + " ".join(f"{n}={s.text()}" for n, s in params.vary)
+    draw_frames(frames, png_path, (params.min_disp, params.max_disp), title, labels)
+
+
+def frame_label(drawn: dict[str, np.ndarray], names: Sequence[str], i: int) -> str:
+    """The values drawn for frame i, e.g. 'dot_size 2\nnoise 3.71', one per line."""
+    return "\n".join(f"{name} {_short(drawn[name][i])}" for name in names)
+
+
+def _short(value: object) -> str:
+    return f"{value:.3g}" if isinstance(value, float | np.floating) else str(value)

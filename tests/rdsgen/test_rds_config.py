@@ -73,7 +73,8 @@ valid_params = st.builds(
 def test_json_round_trip_keeps_every_parameter(params):
     text = params.to_json()
     data = json.loads(text)
-    assert set(data) == {f.name for f in dataclasses.fields(RDSParams)}
+    # `vary` is written only when a parameter varies, so fixed params read as before.
+    assert set(data) == {f.name for f in dataclasses.fields(RDSParams)} - {"vary"}
     assert RDSParams.from_json(text) == params
 
 
