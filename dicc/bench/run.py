@@ -313,8 +313,8 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
     if config.threads is not None and config.threads < 1:
         raise UsageError(f"--threads must be at least 1, got {config.threads}; omit it for "
                          "torch's and OpenCV's own default")
-    if config.json:
-        check_target(config.json)  # a folder or FIFO stops the run here, not after a row
+    for target in filter(None, (config.json, config.markdown)):
+        check_target(target)  # a folder or FIFO stops the run here, not after the rows
     if config.checkpoint:
         read_sidecar(config.checkpoint)  # a bad path stops the run here, not in every row
     tasks = plan(config)

@@ -49,3 +49,13 @@ def test_a_size_beyond_physical_memory_is_refused_with_the_estimate(usage_error)
     need = min_bytes(BenchSize(side, side, 192)) / 2**30
     assert f"size {side}x{side}:192 needs at least {need:.1f} GiB" in error
     assert f"this machine has {physical_memory() / 2**30:.1f} GiB" in error
+
+
+@pytest.mark.parametrize("flag", ["--json", "--markdown"])
+def test_an_output_that_is_a_folder_is_refused_before_measuring(flag, tmp_path, capsys):
+    folder = tmp_path / "out.json"
+    folder.mkdir()
+    assert main(["bench", *FAST, flag, str(folder)]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.startswith(f"dicc bench: error: {folder} is a folder")
+    assert captured.out == ""  # no row was measured
