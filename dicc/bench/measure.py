@@ -28,8 +28,9 @@ from torch.utils.flop_counter import FlopCounterMode, conv_flop_count
 from dicc import devices
 from dicc.devices import DTYPES, synchronize
 from dicc.hub.checkpoint import read_sidecar, read_weights
+from dicc.hub.resolve import resolve_model
 from dicc.models.layers import count_parameters
-from dicc.models.registry import build_model, runs_on
+from dicc.models.registry import build_model
 from dicc.models.stereo import round_max_disp
 
 
@@ -56,6 +57,7 @@ class Task:
     count_flops: bool = True
     isolated: bool = True
     compile: str = ""  # torch.compile mode, "" for eager
+    spec: str = ""  # a --model spec (dicc.hub.resolve) instead of a registry name + options
 
 
 def set_threads(threads: int | None) -> None:
@@ -108,6 +110,9 @@ def build(task: Task, device: torch.device) -> tuple[Any, int]:
     """The model of ``task`` in eval mode on ``device`` (seed 0 weights, or the checkpoint's
     when it is of the same model), and its parameter count."""
     torch.manual_seed(0)
+    if task.spec:
+        model = resolve_model(task.spec, round_max_disp(task.max_disp), device).model
+        return model, count_parameters(model)
     # As in ``dicc eval``: D = 64 searches 66 px, the next multiple of the 1/3 grid.
     model = build_model(task.name, max_disp=round_max_disp(task.max_disp), **task.options)
     if task.checkpoint and read_sidecar(task.checkpoint)["model"] == task.name:
@@ -139,7 +144,7 @@ class _MatchingProbe:
 def measure(task: Task) -> dict[str, Any]:
     """Run ``task``; return its row (see dicc.bench.run for the keys)."""
     set_threads(task.threads)
-    device = torch.device(runs_on(task.name, task.device))
+    device = torch.device(task.device)  # the row's device: CPU-only models already on "cpu"
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True  # fixed sizes: let cuDNN pick its fastest conv
         torch.cuda.reset_peak_memory_stats(device)

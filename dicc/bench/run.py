@@ -1,9 +1,12 @@
 """``dicc bench``: every model side by side, in one run, on the same inputs.
 
 A *case* is a model with options: a preset label (:data:`PRESETS`) or a registry name,
-optionally followed by ``:option=value,...`` (``dicc:chunk_size=16``, ``dicc:compile=default``,
-``dicc-plain:precision=fp32``; ``compile`` (torch.compile's mode) and ``precision`` (measure
-this case only in these precisions, ``+``-separated) are not model options). A *size* is
+optionally followed by ``?option=value&...`` (``dicc?chunk_size=16``, ``dicc?compile=default``,
+``dicc-plain?precision=fp32``; ``compile`` (torch.compile's mode) and ``precision`` (measure
+this case only in these precisions, ``+``-separated) are not model options), or any other
+``--model`` spec of :func:`dicc.hub.resolve.resolve_model` (a shipped name, a checkpoint,
+``package.module:factory?k=v``, a TorchScript or ONNX file): ``:`` has the one meaning of the
+factory spec everywhere. A *size* is
 ``HxW:D``, pixels and max disparity. Every (size, case, precision) is measured in a fresh
 process on the CPU (dicc.bench.measure), so that each peak RSS is that measurement's own; on
 a GPU, in this process with CUDA's own peak counter. The inputs are one random-dot
@@ -43,6 +46,8 @@ from dicc.devices import PRECISIONS, pick_device
 from dicc.errors import UsageError
 from dicc.files import check_target, write_json
 from dicc.hub.checkpoint import read_sidecar
+from dicc.hub.resolve import resolve_model
+from dicc.hub.sources import parse_options
 from dicc.models.layers import count_parameters
 from dicc.models.registry import build_model, list_models, runs_on
 from dicc.models.stereo import round_max_disp
@@ -92,6 +97,8 @@ class BenchCase:
     options: dict[str, Any] = field(default_factory=dict)
     compile: str = ""
     precisions: tuple[str, ...] = ()
+    spec: str = ""  # a --model spec resolved by dicc.hub.resolve ("" for registry cases)
+    cpu_only: bool = False  # runs on the CPU whatever --device says (SGBM, ONNX Runtime)
 
 
 @dataclass(frozen=True)
@@ -155,43 +162,37 @@ def check_fits(size: BenchSize) -> BenchSize:
     return size
 
 
-def _value(text: str) -> Any:
-    for convert in (int, float):
-        try:
-            return convert(text)
-        except ValueError:
-            pass
-    return {"true": True, "false": False}.get(text.lower(), text)
-
-
 def parse_case(text: str) -> BenchCase:
-    """``LABEL[:opt=value,...]`` -> BenchCase; LABEL is a preset or a registry name."""
-    label, _, rest = text.partition(":")
-    if label in PRESETS:
-        name, options = PRESETS[label][0], dict(PRESETS[label][1])
-    elif label in list_models():
-        name, options = label, {}
-    else:
-        known = ", ".join([*PRESETS, *(m for m in list_models() if m not in PRESETS)])
-        raise UsageError(f"unknown bench case {label!r}: choose one of {known}")
-    for item in filter(None, rest.split(",")):
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise UsageError(f"case {text!r}: options are key=value, e.g. dicc:chunk_size=16")
-        options[key.strip()] = _value(value.strip())
+    """``LABEL[?opt=value&...]`` (a preset or registry name) or any ``--model`` spec ->
+    BenchCase."""
+    label, _, query = text.partition("?")
+    if label not in PRESETS and label not in list_models():
+        try:
+            loaded = resolve_model(text)
+        except UsageError as err:
+            raise UsageError(f"unknown bench case {text!r}: not a preset "
+                             f"({', '.join(PRESETS)}), and as a --model: {err}") from None
+        return BenchCase(text, loaded.name, spec=text,
+                         cpu_only=bool(getattr(loaded.model, "cpu_only", False)))
+    name, options = PRESETS[label] if label in PRESETS else (label, {})
+    options = {**options, **parse_options(query, text)}
     compile_mode = str(options.pop("compile", ""))
     if compile_mode and compile_mode not in COMPILE_MODES:
         raise UsageError(f"case {text!r}: compile must be one of {', '.join(COMPILE_MODES)}")
-    if compile_mode and runs_on(name, "cuda") == "cpu":
+    cpu_only = runs_on(name, "cuda") == "cpu"
+    if compile_mode and cpu_only:
         raise UsageError(f"case {text!r}: {name} is not a torch network, nothing to compile")
     precisions = tuple(filter(None, str(options.pop("precision", "")).split("+")))
-    return BenchCase(text, name, options, compile_mode, precisions)
+    return BenchCase(text, name, options, compile_mode, precisions, cpu_only=cpu_only)
 
 
 def _learned(case: BenchCase, max_disp: int) -> bool:
     """Whether the case has learnable weights (precision matters), building it to check its
     options before anything runs."""
-    model = build_model(case.name, max_disp=round_max_disp(max_disp), **case.options)
+    if case.spec:
+        model = resolve_model(case.spec, max_disp=round_max_disp(max_disp)).model
+    else:
+        model = build_model(case.name, max_disp=round_max_disp(max_disp), **case.options)
     return count_parameters(model) > 0
 
 
@@ -355,7 +356,7 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
                             size.max_disp, precision, row["device"], config.threads,
                             config.repeats, config.warmup, pairs[size],
                             str(Path(folder) / f"disp-{index}.npy"), config.checkpoint,
-                            config.flops, isolate, case.compile)
+                            config.flops, isolate, case.compile, case.spec)
                 row.update(run_isolated(measure, task) if isolate else measure(task))
                 _compare(row, index, document["rows"], folder)
             document["rows"].append(row)
@@ -366,7 +367,7 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
 
 
 def _device(case: BenchCase, config: BenchConfig) -> str:
-    return runs_on(case.name, config.device)
+    return "cpu" if case.cpu_only else config.device
 
 
 def _task_key(task: tuple[BenchSize, BenchCase, str], config: BenchConfig) -> tuple:

@@ -3,13 +3,15 @@
     dicc bench                                    # every case at the three default sizes
     dicc bench --quick                            # smoke run: 96x192, D = 24
     dicc bench --models dicc dicc-plain baseline3d sgbm --sizes 384x1280:192
-    dicc bench --models dicc dicc:chunk_size=16 dicc:chunk_size=32 --sizes 384x1280:192
+    dicc bench --models dicc 'dicc?chunk_size=16' 'dicc?chunk_size=32' --sizes 384x1280:192
     dicc bench --precision fp32 bf16 --json out/bench.json --markdown docs/benchmarks.md
-    dicc bench --precision fp32 bf16 --models dicc dicc-plain:precision=fp32 baseline3d
-    dicc bench --device cuda --models dicc-parallel dicc-parallel:compile=reduce-overhead
+    dicc bench --precision fp32 bf16 --models dicc 'dicc-plain?precision=fp32' baseline3d
+    dicc bench --device cuda --models dicc-parallel 'dicc-parallel?compile=reduce-overhead'
+    dicc bench --models mynet:make dicc-rds sgbm      # a user's network beside the shipped one
 
-Cases are presets (--list) or registry names, with ``:option=value,...`` overrides (model
-options, and ``compile=MODE`` / ``precision=fp32+bf16`` for the measurement); sizes are HxW:D
+Cases are presets (--list) or registry names, with ``?option=value&...`` overrides (model
+options, and ``compile=MODE`` / ``precision=fp32+bf16`` for the measurement), or any --model
+spec of dicc eval (a user's package.module:factory, TorchScript, ONNX); sizes are HxW:D
 (pixels, max disparity in pixels). On the CPU each measurement runs in a fresh process
 so that its peak RSS is its own. Prints the table, the machine's measured conv/GEMM peak and
 the ratios against the performance targets; --json writes everything (rewritten after each
@@ -30,7 +32,10 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add = parser.add_argument
-    add("--models", nargs="+", metavar="CASE", help="cases to measure (default: every preset)")
+    add("--models", "--model", nargs="+", metavar="CASE",
+        help="presets or registry names with ?key=value&... options, or any --model spec "
+        "(shipped name, checkpoint, package.module:factory, TorchScript, ONNX); default: "
+        "every preset")
     add("--sizes", nargs="+", metavar="HxW:D",
         help="input sizes and max disparities (default 384x1280:192 540x960:192 256x512:64)")
     add("--precision", nargs="+", default=["fp32"], choices=["fp32", "bf16", "fp16"],

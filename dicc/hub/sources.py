@@ -46,19 +46,24 @@ def parse_value(text: str) -> Any:
     return {"true": True, "false": False}.get(text.lower(), text)
 
 
+def parse_options(query: str, spec: str) -> dict[str, Any]:
+    """The ``k=v&k2=v2`` after a spec's ``?`` -> {k: typed value}."""
+    options = {}
+    for item in filter(None, query.split("&")):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip().isidentifier():
+            raise UsageError(f"--model {spec!r}: options are key=value joined by &, got {item!r}")
+        options[key.strip()] = parse_value(value.strip())
+    return options
+
+
 def parse_factory_spec(spec: str) -> tuple[str, str, dict[str, Any]]:
     """``pkg.mod:factory?k=v&k2=v2`` -> (module, attribute, options)."""
     match = _FACTORY.fullmatch(spec)
     if not match:
         raise UsageError(f"--model {spec!r}: expected package.module:factory[?key=value&...]")
     module, attr, query = match.groups()
-    options = {}
-    for item in filter(None, (query or "").split("&")):
-        key, sep, value = item.partition("=")
-        if not sep or not key.isidentifier():
-            raise UsageError(f"--model {spec!r}: options are key=value joined by &, got {item!r}")
-        options[key] = parse_value(value)
-    return module, attr, options
+    return module, attr, parse_options(query or "", spec)
 
 
 def load_factory(spec: str) -> tuple[Any, dict[str, Any]]:

@@ -32,18 +32,21 @@ def test_sizes_parse_and_bad_ones_name_the_format():
 
 
 def test_cases_are_presets_or_registry_names_with_options():
-    case = parse_case("dicc:chunk_size=16,compile=default")
+    case = parse_case("dicc?chunk_size=16&compile=default")
     assert case.name == "dicc" and case.compile == "default"
     assert case.options == {"matching_mode": "chunked", "chunk_size": 16}
     assert parse_case("dicc-plain").options["matching_impl"] == "plain"
-    assert parse_case("ssd:source=features").options == {"matching_mode": "chunked",
+    assert parse_case("ssd?source=features").options == {"matching_mode": "chunked",
                                                          "source": "features"}
     with pytest.raises(UsageError, match="unknown bench case 'dic'"):
         parse_case("dic")
     with pytest.raises(UsageError, match="key=value"):
+        parse_case("dicc?chunk_size")
+    # `:` means package.module:factory, as everywhere: dicc has no factory chunk_size.
+    with pytest.raises(UsageError, match="unknown bench case.*dicc has no callable chunk_size"):
         parse_case("dicc:chunk_size")
     with pytest.raises(UsageError, match="compile must be one of"):
-        parse_case("dicc:compile=fast")
+        parse_case("dicc?compile=fast")
 
 
 def test_plan_measures_references_first_and_classical_methods_once():
@@ -54,14 +57,14 @@ def test_plan_measures_references_first_and_classical_methods_once():
     assert ("sgbm", "fp32") in tasks and ("sgbm", "bf16") not in tasks
     assert ("ssd", "bf16") not in tasks  # no weights: precision changes nothing
     assert ("dicc", "bf16") in tasks and ("dicc-plain", "bf16") in tasks
-    limited = BenchConfig(cases=("dicc-plain:precision=fp32", "dicc"), sizes=(TINY,),
+    limited = BenchConfig(cases=("dicc-plain?precision=fp32", "dicc"), sizes=(TINY,),
                           precisions=("fp32", "bf16"))
     assert [(c.name, p) for _, c, p in plan(limited)] == [
         ("dicc", "fp32"), ("dicc", "fp32"), ("dicc", "bf16")]
     with pytest.raises(UsageError, match="precision 'fp8'"):
-        plan(BenchConfig(cases=("dicc:precision=fp8",), sizes=(TINY,)))
+        plan(BenchConfig(cases=("dicc?precision=fp8",), sizes=(TINY,)))
     with pytest.raises(UsageError, match="no option widths"):
-        plan(BenchConfig(cases=("dicc:widths=3",), sizes=(TINY,)))
+        plan(BenchConfig(cases=("dicc?widths=3",), sizes=(TINY,)))
 
 
 def _row(case, latency, peak=None, precision="fp32", size=TINY, **extra):
@@ -72,9 +75,9 @@ def _row(case, latency, peak=None, precision="fp32", size=TINY, **extra):
 
 
 def test_the_reference_is_the_plain_fp32_row_of_the_same_mode_and_chunk():
-    rows = [_row("dicc-plain", 10), _row("dicc-plain:chunk_size=4", 12),
+    rows = [_row("dicc-plain", 10), _row("dicc-plain?chunk_size=4", 12),
             _row("dicc-plain-parallel", 9), _row("dicc-plain", 8, precision="bf16")]
-    assert _find_reference(_row("dicc:chunk_size=4", 3), rows)["case"] == "dicc-plain:chunk_size=4"
+    assert _find_reference(_row("dicc?chunk_size=4", 3), rows)["case"] == "dicc-plain?chunk_size=4"
     assert _find_reference(_row("dicc", 3, precision="bf16"), rows)["case"] == "dicc-plain"
     assert _find_reference(_row("dicc-parallel", 3), rows)["case"] == "dicc-plain-parallel"
     assert _find_reference(_row("baseline3d", 3), rows) is None
@@ -180,6 +183,37 @@ def test_cli_runs_isolated_and_writes_json_and_markdown(tmp_path, capsys):
 def test_usage_errors_exit_2(argv, message, capsys):
     assert main(["bench", "--no-peak", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+USER_NET = """
+import torch
+
+
+class Constant(torch.nn.Module):
+    def __init__(self, max_disp):
+        super().__init__()
+        self.max_disp = max_disp
+        self.scale = torch.nn.Parameter(torch.ones(()))
+
+    def forward(self, left, right):
+        return self.scale * (left + right).mean(1) * self.max_disp
+
+
+def make(max_disp=192):
+    return Constant(max_disp)
+"""
+
+
+def test_a_user_network_is_benched_in_its_own_process_like_any_case(tmp_path, monkeypatch):
+    (tmp_path / "user_bench_net.py").write_text(USER_NET)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--models", "user_bench_net:make", "sgbm", "--sizes",
+                 TINY, "--threads", "1", "--no-peak", "--json", str(out)]) == 0
+    rows = {r["case"]: r for r in json.loads(out.read_text())["rows"]}
+    user = rows["user_bench_net:make"]
+    assert not user.get("error") and user["latency_ms"] > 0 and user["params"] == 1
+    assert user["peak_mib"] >= user["baseline_mib"] > 0  # measured in a fresh process
 
 
 def test_a_disparity_off_the_one_third_grid_is_rounded_up_as_in_eval(tmp_path):
