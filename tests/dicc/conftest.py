@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from rdsgen import RDSParams, frame_seed, generate_frame
-from rdsgen.io import DatasetWriter, encode_chunks
+from rdsgen import RDSParams
+from rdsgen.generate import encoded_frame
+from rdsgen.io import DatasetWriter
 
 
 def write_rds(path: Path, **options) -> Path:
@@ -17,8 +18,7 @@ def write_rds(path: Path, **options) -> Path:
     params = RDSParams(**{**settings, **options})
     with DatasetWriter(path, params) as writer:
         for index in range(params.n):
-            seed = frame_seed(params.seed, index)
-            writer.write(index, encode_chunks(generate_frame(params, seed)), seed)
+            writer.write(encoded_frame(params, index))
         writer.commit()
     return path
 
