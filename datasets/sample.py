@@ -5,8 +5,8 @@ A sample is a plain dict (so that torch's default collate batches it) with these
 - ``left``, ``right``: float32 tensors (3, H, W) in [0, 1]; grayscale is replicated to 3
   channels.
 - ``disp``: float32 (H, W), disparity of the left view in pixels at the sample's resolution;
-  left pixel (y, x) matches right pixel (y, x - disp). Unknown pixels hold 0, never NaN or
-  inf.
+  left pixel (y, x) matches right pixel (y, x - disp). Unknown pixels (non-finite ground
+  truth, or masked by the dataset: RDS holes) hold 0, never NaN or inf.
 - ``valid``: bool (H, W): finite ground truth with 0 < disp < max_disp (the paper excludes
   ground truth >= the maximum disparity), and not masked by the dataset (RDS holes).
 - ``noc``: bool (H, W): ``valid`` and non-occluded, where the dataset knows occlusion
@@ -95,6 +95,9 @@ def make_sample(
         disp = np.where(np.isfinite(disp), disp, 0).astype(np.float32)
     if known is not None:
         valid &= known
+        # The dataset does not know these pixels (an RDS file keeps the geometric disparity
+        # of the surface at a hole): 0, like every other unknown pixel.
+        disp = np.where(known, disp, 0).astype(np.float32)
     noc = valid & non_occluded if non_occluded is not None else valid.copy()
     sample: Sample = {
         "left": _chw(left),
