@@ -5,6 +5,7 @@
     rdsgen --merge p1.h5 p2.h5 p3.h5 p4.h5 --out rds.h5 [--copy]
     rdsgen --n 2000 --preset robust              # statistics drawn per frame
     rdsgen --n 200 --dot-size 1:4 --dot-levels 2,4,16 --texture dots,photo
+    rdsgen export rds.h5 --layout sceneflow|middlebury|kitti --out DIR
 
 Every generation option is a field of RDSParams (same name, dashes for underscores); the
 per-frame statistics also take a range LO:HI or a choice A,B,C, drawn for each frame. User
@@ -28,6 +29,7 @@ from pathlib import Path
 
 from rdsgen.config import PRESETS, VARIABLE, RDSParams, make_params, parse_value
 from rdsgen.errors import UsageError
+from rdsgen.export import LAYOUTS, export
 from rdsgen.files import check_target
 from rdsgen.generate import Stopped, Summary, write_dataset
 from rdsgen.io import merge_shards, split_shard
@@ -78,6 +80,25 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --merge: copy the data into a self-contained file instead "
                      "of linking the shards (HDF5 virtual datasets)")
     return parser
+
+
+def build_export_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="rdsgen export", description="Write an rdsgen file as PNG images "
+                     "and PFM or KITTI PNG disparities in a benchmark's folder layout (see "
+                     "rdsgen.export); a re-run resumes, keeping the files already there.")
+    parser.add_argument("file", type=Path, help="an rdsgen .h5 file")
+    parser.add_argument("--layout", required=True, choices=LAYOUTS)
+    parser.add_argument("--out", type=Path, required=True, help="folder to write into")
+    parser.add_argument("--split", choices=("train", "test", "all"), default="all")
+    return parser
+
+
+def run_export(args: argparse.Namespace) -> int:
+    splits = ("train", "test") if args.split == "all" else (args.split,)
+    done = export(args.file, args.layout, args.out, splits)
+    print(f"exported {done.frames} frames of {args.file} to {args.out} ({args.layout}): "
+          f"{done.written} files written, {done.kept} already there")
+    return 0
 
 
 def _cli_fields() -> list[dataclasses.Field]:
@@ -205,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
+        argv = sys.argv[1:] if argv is None else argv
+        if argv[:1] == ["export"]:
+            return run_export(build_export_parser().parse_args(argv[1:]))
         return run(build_parser().parse_args(argv), stop)
     except UsageError as err:
         print(f"rdsgen: error: {err}", file=sys.stderr)

@@ -1,0 +1,209 @@
+"""Export an rdsgen file into the folder layouts of public stereo benchmarks.
+
+    rdsgen export rds.h5 --layout sceneflow|middlebury|kitti --out DIR [--split train|test]
+
+Images are 8-bit grey PNGs (holes black). Unknown disparity (holes: no texture shows the
+surface, see the README's HDF5 schema) is written as unknown: inf in PFM, 0 in KITTI PNGs.
+Split i of `split` ("train" -> TRAIN / training, "test" -> TEST / testing):
+
+- sceneflow: ``FlyingThings3D/frames_cleanpass/<S>/A/<BBBB>/{left,right}/<NNNN>.png``,
+  ``FlyingThings3D/disparity/<S>/A/<BBBB>/{left,right}/<NNNN>.pfm`` and, an addition of
+  rdsgen, ``FlyingThings3D/occlusion/<S>/A/<BBBB>/{left,right}/<NNNN>.png`` (255: occluded
+  in the other view, 0: visible in both, or a hole), with BBBB = i // 1000, NNNN = i % 1000.
+- middlebury: ``MiddEval3/{trainingF,testF}/<split><iiiiii>/`` with ``im0.png``,
+  ``im1.png``, ``disp0GT.pfm``, ``mask0nocc.png`` (255 non-occluded, 128 occluded, 0 hole)
+  and ``calib.txt`` (ndisp = ceil(max_disp)); read it at full resolution.
+- kitti: KITTI 2015's ``{training,testing}/{image_2,image_3}/<iiiiii>_10.png`` with
+  ``disp_occ_0/`` (every known pixel) and ``disp_noc_0/`` (known and non-occluded), 16-bit
+  PNGs of d * 256 (exact: rdsgen disparities are multiples of 1/256 px).
+
+Ground truth is written for both splits. Every file is written atomically and frames are
+streamed one at a time; a re-run skips the files already there (each is complete), so an
+interrupted export resumes. ``rdsgen-export.json`` at the top of DIR names the source
+(params and frame seeds): a folder exported from another file is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+
+from rdsgen.config import RDSParams
+from rdsgen.errors import UsageError
+from rdsgen.files import AtomicOutput
+from rdsgen.frame import FRAME_KEYS
+from rdsgen.io import GROUPS, read_params
+
+LAYOUTS = ("sceneflow", "middlebury", "kitti")
+MANIFEST = "rdsgen-export.json"
+# A KITTI PNG stores round(d * 256) in 16 bits.
+KITTI_MAX_DISP = 65535 / 256
+
+
+@dataclass(frozen=True)
+class Exported:
+    """What one export did: frames exported, files written now, files already there."""
+
+    frames: int
+    written: int
+    kept: int
+
+
+# --- writers (rdsgen stands alone: no dicc import) --------------------------------------------
+
+
+def encode_pfm(array: np.ndarray) -> bytes:
+    """A float (H, W) array as little-endian grey PFM bytes (rows bottom to top)."""
+    height, width = array.shape
+    header = f"Pf\n{width} {height}\n-1.0\n".encode("ascii")
+    return header + np.ascontiguousarray(array[::-1], dtype="<f4").tobytes()
+
+
+def encode_png(array: np.ndarray) -> bytes:
+    """A uint8 or uint16 (H, W) array as grey PNG bytes."""
+    ok, data = cv2.imencode(".png", array)
+    if not ok:
+        raise OSError("PNG encoding failed")
+    return data.tobytes()
+
+
+def kitti_disparity(disp: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """(H, W) uint16 KITTI disparity: round(d * 256) where known (at least 1), 0 elsewhere."""
+    scaled = np.clip(np.rint(disp.astype(np.float64) * 256), 1, 65535)
+    return np.where(known, scaled, 0).astype(np.uint16)
+
+
+def unknown_as_inf(disp: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """(H, W) float32 disparity with inf at holes (PFM's unknown)."""
+    return np.where(hole, np.float32(np.inf), disp).astype(np.float32)
+
+
+# --- layouts ---------------------------------------------------------------------------------
+
+# Each layout maps (params, split, position in the split) to {path relative to DIR: encoder
+# of the file's bytes from the frame's arrays}; only missing files are encoded, and a frame
+# whose files are all there is not even read.
+Files = dict[str, Callable[[dict[str, np.ndarray]], bytes]]
+
+
+def _sceneflow(params: RDSParams, split: str, i: int) -> Files:
+    folder = f"{'TRAIN' if split == 'train' else 'TEST'}/A/{i // 1000:04d}"
+    name = f"{i % 1000:04d}"
+    files: Files = {}
+    for side in ("left", "right"):
+        files[f"FlyingThings3D/frames_cleanpass/{folder}/{side}/{name}.png"] = (
+            lambda f, s=side: encode_png(f[s]))
+        files[f"FlyingThings3D/disparity/{folder}/{side}/{name}.pfm"] = (
+            lambda f, s=side: encode_pfm(unknown_as_inf(f[f"disp_{s}"], f[f"hole_{s}"])))
+        files[f"FlyingThings3D/occlusion/{folder}/{side}/{name}.png"] = (
+            lambda f, s=side: encode_png(np.where(f[f"occ_{s}"] & ~f[f"hole_{s}"], 255, 0)
+                                         .astype(np.uint8)))
+    return files
+
+
+def _middlebury(params: RDSParams, split: str, i: int) -> Files:
+    scene = f"MiddEval3/{'trainingF' if split == 'train' else 'testF'}/{split}{i:06d}"
+    calib = (f"cam0=[1 0 0; 0 1 0; 0 0 1]\ncam1=[1 0 0; 0 1 0; 0 0 1]\ndoffs=0\nbaseline=1\n"
+             f"width={params.width}\nheight={params.height}\n"
+             f"ndisp={math.ceil(params.max_disp)}\nisint=0\n"
+             f"vmin={params.min_disp:g}\nvmax={params.max_disp:g}\n").encode("ascii")
+    return {
+        f"{scene}/im0.png": lambda f: encode_png(f["left"]),
+        f"{scene}/im1.png": lambda f: encode_png(f["right"]),
+        f"{scene}/disp0GT.pfm": lambda f: encode_pfm(unknown_as_inf(f["disp_left"],
+                                                                    f["hole_left"])),
+        f"{scene}/mask0nocc.png": lambda f: encode_png(
+            np.select([f["hole_left"], f["occ_left"]], [0, 128], 255).astype(np.uint8)),
+        f"{scene}/calib.txt": lambda f: calib,
+    }
+
+
+def _kitti(params: RDSParams, split: str, i: int) -> Files:
+    folder = "training" if split == "train" else "testing"
+    name = f"{i:06d}_10.png"
+    return {
+        f"{folder}/image_2/{name}": lambda f: encode_png(f["left"]),
+        f"{folder}/image_3/{name}": lambda f: encode_png(f["right"]),
+        f"{folder}/disp_occ_0/{name}": lambda f: encode_png(
+            kitti_disparity(f["disp_left"], ~f["hole_left"])),
+        f"{folder}/disp_noc_0/{name}": lambda f: encode_png(
+            kitti_disparity(f["disp_left"], ~f["hole_left"] & ~f["occ_left"])),
+    }
+
+
+_LAYOUTS: dict[str, Callable[[RDSParams, str, int], Files]] = {
+    "sceneflow": _sceneflow, "middlebury": _middlebury, "kitti": _kitti}
+
+
+# --- export ----------------------------------------------------------------------------------
+
+
+def _source_id(path: Path, params: RDSParams) -> str:
+    """What identifies the exported data: params and every frame seed (SHA-256 hex)."""
+    digest = hashlib.sha256(params.to_json().encode() + b"\0")
+    with h5py.File(path, "r") as f:
+        for group in GROUPS:
+            digest.update(np.asarray(f[group]["frame_seed"][()], "<i8").tobytes())
+    return digest.hexdigest()
+
+
+def _write(path: Path, data: bytes) -> None:
+    with AtomicOutput(path, force=True, flag="--out") as out:
+        out.tmp.write_bytes(data)
+        out.commit()
+
+
+def _check_manifest(out: Path, manifest: dict[str, str]) -> None:
+    """Write DIR/rdsgen-export.json, or refuse a DIR that holds another file's export."""
+    path = out / MANIFEST
+    if path.is_file():
+        try:
+            found = json.loads(path.read_text())
+        except (OSError, ValueError):
+            found = None
+        if found != manifest:
+            raise UsageError(f"{out} holds an export of another file or layout ({path}); "
+                             "choose another --out, or delete that folder")
+        return
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is not a folder; give a folder for the export")
+    _write(path, json.dumps(manifest, sort_keys=True, indent=1).encode())
+
+
+def export(source: str | Path, layout: str, out: str | Path,
+           splits: tuple[str, ...] = GROUPS) -> Exported:
+    """Export `splits` of rdsgen file `source` into folder `out` in `layout` (LAYOUTS)."""
+    source, out = Path(source), Path(out)
+    if layout not in _LAYOUTS:
+        raise UsageError(f"--layout {layout!r} is not one of {', '.join(LAYOUTS)}")
+    params = read_params(source)  # refuses non-rdsgen files and broken links
+    if layout == "kitti" and params.max_disp >= KITTI_MAX_DISP:
+        raise UsageError(f"--layout kitti stores disparities below {KITTI_MAX_DISP:g} px and "
+                         f"{source} reaches {params.max_disp:g}; export to sceneflow or "
+                         "middlebury")
+    _check_manifest(out, {"source": _source_id(source, params), "layout": layout})
+    frames = written = kept = 0
+    with h5py.File(source, "r") as f:
+        for split in splits:
+            group = f[split]
+            for i in range(group["frame_seed"].shape[0]):
+                files = _LAYOUTS[layout](params, split, i)
+                missing = {name: encode for name, encode in files.items()
+                           if not (out / name).is_file()}
+                kept += len(files) - len(missing)
+                frames += 1
+                if not missing:
+                    continue
+                frame = {key: group[key][i] for key in FRAME_KEYS}
+                for name, encode in missing.items():
+                    _write(out / name, encode(frame))
+                    written += 1
+    return Exported(frames, written, kept)

@@ -1,0 +1,100 @@
+"""rdsgen export: each layout reads back through the project's own loaders with the pixels,
+masks and disparities of the RDS loader, PFMs read with the reference PFM reader, resumes."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from rds_helpers import small_params
+
+from dicc.datasets import get_dataset
+from dicc.datasets.io import read_mask
+from rdsgen.export import export
+from rdsgen.generate import write_dataset
+from rdsgen.io import read_frame
+
+PARAMS = small_params(n=4, test_fraction=0.25, seed=4)  # 3 train + 1 test
+LOADERS = {  # layout -> (dataset name, options, the loader reads ground truth of split test)
+    "sceneflow": ("sceneflow", {}, True),
+    "middlebury": ("middlebury2014", {"resolution": "full"}, False),
+    "kitti": ("kitti2015", {}, False),
+}
+
+
+def read_pfm_reference(path):
+    """The PFM reader published with the Scene Flow datasets (readPFM), in Python 3."""
+    with open(path, "rb") as file:
+        header = file.readline().rstrip()
+        color = header == b"PF"
+        assert color or header == b"Pf"
+        width, height = map(int, re.match(rb"^(\d+)\s(\d+)\s$", file.readline()).groups())
+        scale = float(file.readline().rstrip())
+        endian = "<" if scale < 0 else ">"
+        data = np.fromfile(file, endian + "f")
+    shape = (height, width, 3) if color else (height, width)
+    return np.flipud(np.reshape(data, shape))
+
+
+@pytest.fixture(scope="module")
+def rds_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("export") / "rds.h5"
+    write_dataset(PARAMS, path)
+    return path
+
+
+@pytest.mark.parametrize("layout", sorted(LOADERS))
+def test_each_layout_reads_back_through_the_project_loaders(rds_file, tmp_path, layout):
+    name, options, test_gt = LOADERS[layout]
+    out = tmp_path / layout
+    done = export(rds_file, layout, out)
+    assert done.frames == 4 and done.kept == 0
+    for split in ("train", "test"):
+        rds = get_dataset("rds", root=str(rds_file), split=split)
+        exported = get_dataset(name, root=str(out), split=split, max_disp=PARAMS.max_disp,
+                               **options)
+        assert len(exported) == len(rds)
+        for i in range(len(rds)):
+            a, b = rds[i], exported[i]
+            assert torch.equal(a["left"], b["left"]) and torch.equal(a["right"], b["right"])
+            if split == "test" and not test_gt:
+                continue
+            assert torch.equal(a["valid"], b["valid"]) and a["valid"].sum() > 0
+            if layout != "sceneflow":  # SceneFlow has no occlusion in its loader
+                assert torch.equal(a["noc"], b["noc"]) and a["noc"].sum() < a["valid"].sum()
+            # PFM keeps float32, KITTI 1/256 px, and rdsgen disparities are multiples of it.
+            assert torch.equal(a["disp"][a["valid"]], b["disp"][b["valid"]])
+
+
+def test_sceneflow_pfms_read_with_the_reference_reader_and_occlusion_files(rds_file, tmp_path):
+    export(rds_file, "sceneflow", tmp_path)
+    frame = read_frame(rds_file, "test", 0)
+    base = tmp_path / "FlyingThings3D"
+    for side in ("left", "right"):
+        disp = read_pfm_reference(base / f"disparity/TEST/A/0000/{side}/0000.pfm")
+        hole = frame[f"hole_{side}"]
+        assert disp.dtype == np.float32 and np.isinf(disp[hole]).all() and hole.any()
+        np.testing.assert_array_equal(disp[~hole], frame[f"disp_{side}"][~hole])
+        occlusion = read_mask(base / f"occlusion/TEST/A/0000/{side}/0000.png")
+        np.testing.assert_array_equal(occlusion == 255, frame[f"occ_{side}"] & ~hole)
+
+
+def test_a_rerun_resumes_and_a_folder_of_another_export_is_refused(rds_file, tmp_path):
+    out = tmp_path / "kitti"
+    first = export(rds_file, "kitti", out)
+    victim = out / "training/disp_noc_0/000001_10.png"
+    data = victim.read_bytes()
+    victim.unlink()
+    again = export(rds_file, "kitti", out)
+    assert (again.written, again.kept) == (1, first.written - 1)
+    assert victim.read_bytes() == data
+    assert not list(out.rglob(".*"))  # no temporary or lock files left
+    result = subprocess.run([sys.executable, "-m", "rdsgen.cli", "export", str(rds_file),
+                             "--layout", "middlebury", "--out", str(out)],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and len(result.stderr.splitlines()) == 1
+    assert "holds an export of another file or layout" in result.stderr
