@@ -7,12 +7,17 @@ import sys
 import textwrap
 import xml.etree.ElementTree as ET
 
+import pytest
+import torch
+
 from dicc.evaluation.invariance_suite import (  # noqa: F401  (collected by pytest)
     test_chunked_matching_equals_parallel,
     test_cost_slice_depends_only_on_its_shift,
+    test_forward_returns_the_matching_cost,
     test_permuting_shifts_permutes_cost_slices,
     test_shifting_right_image_moves_cost_volume,
 )
+from dicc.evaluation.pytest_plugin import StereoCase
 
 # Models a researcher might bring, defined outside the repository. Each breaks (or keeps) a
 # different property, so that together they show that every test of the suite can fail.
@@ -99,21 +104,26 @@ TESTS = {
     "chunked": "test_chunked_matching_equals_parallel",
     "locality": "test_cost_slice_depends_only_on_its_shift",
     "shift": "test_shifting_right_image_moves_cost_volume",
+    "forward_cost": "test_forward_returns_the_matching_cost",
 }
 
 # factory -> property -> outcome the suite must report for it
 EXPECTED = {
     "make_correlation": {
         "permutation": "passed", "chunked": "skipped", "locality": "passed", "shift": "passed",
+        "forward_cost": "skipped",  # no forward
     },
     "make_normalised": {
         "permutation": "passed", "chunked": "failed", "locality": "failed", "shift": "passed",
+        "forward_cost": "skipped",
     },
     "make_grid_pooled": {
         "permutation": "passed", "chunked": "skipped", "locality": "passed", "shift": "failed",
+        "forward_cost": "skipped",
     },
     "make_baseline3d": {
         "permutation": "failed", "chunked": "skipped", "locality": "failed", "shift": "passed",
+        "forward_cost": "passed",  # its 3D net is inside matching_cost, not behind it
     },
 }
 
@@ -151,11 +161,72 @@ def test_suite_certifies_user_models_defined_outside_the_repo(tmp_path):
     assert result.returncode == 1  # some tests failed, as they must
 
 
-def test_bad_stereo_model_spec_is_a_usage_error(tmp_path):
+@pytest.mark.parametrize(("spec", "message"), [
+    ("no_such_module:make", "ERROR: --stereo-model 'no_such_module:make': cannot import "
+                            "no_such_module"),
+    ("nosuchmodel", "ERROR: --stereo-model nosuchmodel: unknown model 'nosuchmodel': not a "
+                    "shipped name"),
+])
+def test_bad_stereo_model_spec_is_a_usage_error(tmp_path, spec, message):
     command = [
         sys.executable, "-m", "pytest", "--pyargs", "dicc.evaluation.invariance_suite",
-        "-m", "invariance", "--stereo-model", "no_such_module:make", "-p", "no:cacheprovider",
+        "-m", "invariance", "--stereo-model", spec, "-p", "no:cacheprovider",
     ]
     result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert result.returncode == 4
-    assert "cannot import no_such_module" in result.stderr + result.stdout
+    lines = (result.stderr + result.stdout).strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(message), lines
+
+
+# Records what the suite feeds it: one line per features() call, the image's rows and sum.
+RECORDING_MODEL = textwrap.dedent(
+    """
+    import os
+
+    from user_models import Correlation
+
+
+    class Recording(Correlation):
+        def features(self, image):
+            with open(os.environ["RECORD"], "a") as log:
+                log.write(f"{image.shape[-2]} {float(image.sum()):.6f}\\n")
+            return super().features(image)
+
+
+    def make():
+        return Recording()
+    """
+)
+
+
+def _recorded(tmp_path, *options: str) -> list[tuple[int, float]]:
+    """(rows, sum) of every image the permutation test fed the recording model."""
+    record = tmp_path / f"record{len(list(tmp_path.glob('record*')))}.txt"
+    command = [
+        sys.executable, "-m", "pytest", "--pyargs", "dicc.evaluation.invariance_suite",
+        "-m", "invariance", "-k", "permuting", "--stereo-model", "recording:make",
+        "-p", "no:cacheprovider", "-q", *options,
+    ]
+    env = {**os.environ, "PYTHONPATH": str(tmp_path), "RECORD": str(record)}
+    result = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:]
+    return [(int(rows), float(total)) for rows, total in
+            (line.split() for line in record.read_text().splitlines())]
+
+
+def test_every_invariance_option_changes_what_runs(tmp_path):
+    (tmp_path / "user_models.py").write_text(USER_MODELS)
+    (tmp_path / "recording.py").write_text(RECORDING_MODEL)
+    default = _recorded(tmp_path)
+    assert {rows for rows, _ in default} == {48}
+    # Each example feeds features() one batch of left images and one of right images.
+    assert len(_recorded(tmp_path, "--invariance-examples", "2")) == 2 * 2 < len(default)
+    seeded = _recorded(tmp_path, "--invariance-seed", "7")
+    assert len(seeded) == len(default) and seeded != default
+    assert {rows for rows, _ in _recorded(tmp_path, "--invariance-height", "24")} == {24}
+
+
+def test_a_stereo_case_prints_as_its_id():
+    case = StereoCase("user_models:make", torch.nn.Conv2d(3, 8, 3), None)
+    assert repr(case) == "StereoCase(user_models:make)"
