@@ -9,7 +9,7 @@ Registry names and what their Refine Net sees (``refine`` option):
 - ``dicc-warp``: refine net with the right image warped by the coarse disparity.
 
 ``matching_impl`` picks how the Matching Net runs (same weights, same result up to float
-rounding, see dicc.models.fast_matching): ``fast`` (default), ``split`` or ``plain``.
+rounding, see dicc.models.matching): ``fast`` (default), ``split`` or ``plain``.
 """
 
 from __future__ import annotations
@@ -20,10 +20,9 @@ from dataclasses import dataclass
 from torch import Tensor
 
 from dicc.errors import UsageError
-from dicc.models.fast_matching import MATCHING_IMPLS, split_matching_cost
 from dicc.models.features import FeatureNet
 from dicc.models.inputs import normalize
-from dicc.models.matching import MatchingNet
+from dicc.models.matching import MATCHING_IMPLS, MatchingNet
 from dicc.models.refine import REFINE_INPUTS, RefineNet, warp_right
 from dicc.models.stereo import PerShiftConfig, PerShiftModel, _config_option
 
@@ -71,13 +70,8 @@ class DICC(PerShiftModel):
         return self.matching(left, right_shifted)
 
     def matching_cost(self, feat_left: Tensor, feat_right: Tensor, shifts: Sequence[int]) -> Tensor:
-        impl = self.config.matching_impl
-        if impl == "plain":
-            return super().matching_cost(feat_left, feat_right, shifts)
-        return split_matching_cost(
-            self.matching, feat_left, feat_right, shifts, self.matching_mode, self.chunk_size,
-            fast=impl == "fast",
-        )
+        return self.matching.cost(feat_left, feat_right, shifts, self.config.matching_impl,
+                                  self.matching_mode, self.chunk_size)
 
     def refine_disparity(
         self, disp_coarse: Tensor, left: Tensor, right: Tensor, entropy: Tensor

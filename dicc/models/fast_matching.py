@@ -1,50 +1,39 @@
-"""Faster execution of the Matching Net, equal to the plain one (``matching_impl`` of DICC).
+"""Mathematical helpers of the Matching Net's ``split`` and ``fast`` paths (run by
+dicc.models.matching.MatchingNet.cost, which is where the network and its paths live).
 
-- ``plain``: the network as the paper writes it (dicc.models.matching.match_candidates): for every
-  shift s, concat(left, shift(right, s)) goes through the whole U-Net.
-- ``split``: the U-Net's first conv is linear in its input, so on the concatenation it is
-  conv_L(left) + conv_R(shift(right, s)), and conv_R commutes with the shift away from the
-  image border. Both halves run once per image pair instead of once per shift; each shift only
-  adds two precomputed maps. That layer is 20% of the net's work per shift (36,864 of 187,776
-  multiply-adds per cell). It is the only layer that sees the concatenated input: the skip of
-  level 0 carries that layer's output (after BN and ReLU), not the input, and the layer has
-  stride 1, so no phase sampling is needed.
-- ``fast``: ``split``, plus channels_last activations (the layout oneDNN's and cuDNN's
-  convolutions run natively) and, in eval mode, an inference copy of the net: BN folded into
-  the convs, and on the CPU each conv + ReLU one oneDNN call (see :func:`inference_copy`).
+- :class:`ShiftedPairConv`: a conv on concat(left, shift(right, s)) is linear in its input,
+  so it is conv_L(left) + conv_R(shift(right, s)), and conv_R commutes with the shift away from
+  the image border. Both halves run once per image pair instead of once per shift; each shift
+  only adds two precomputed maps.
+- :class:`ConvReLU`: conv + ReLU as one oneDNN call on the CPU (used by
+  dicc.models.unet.UNet.inference_copy).
 
 Border, exactly: the plain conv at output column x reads shifted-right columns x-1, x, x+1,
 where the shifted-out ones are zeros and columns outside [0, w) are the conv's zero padding.
 conv_R evaluated on the zero-extended right features at column x - s reproduces that for every
 interior x; at x = 0 and x = w - 1 the padding tap must be left out, so those two columns take
 conv_R with that kernel column removed (no subtraction, so the slice of shift s never reads a
-right column it does not see, bit for bit). All paths agree up to float rounding: summing 32 + 32
-input channels instead of 64, and folding BN into the weights.
+right column it does not see, bit for bit). The result equals the conv of the concatenation up
+to float rounding (summing C + C input channels instead of 2C).
 """
 
 from __future__ import annotations
 
-import copy
-import itertools
 from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torch.nn.utils.fusion import fuse_conv_bn_eval
-
-from dicc.models.matching import as_shift_list, check_feature_pair, run_in_chunks
-from dicc.models.unet import UNet
-
-MATCHING_IMPLS = ("plain", "split", "fast")
 
 
 class ShiftedPairConv:
     """``conv(cat(left, shift(right, s)))`` for any integer shift s, from convolutions that
     run once: conv_L on the left features and conv_R (with border variants) on the right.
 
-    ``weight`` (C_out, 2C, k, k), ``bias`` (C_out,) or None; stride 1, padding k // 2 (the
-    "same" conv of dicc.models.layers). Features (B, C, h, w); ``shifts`` bounds the shifts that
+    ``weight`` (C_out, 2C, k, k): its first C input channels act on the left features, the
+    last C on the shifted right ones (the order of the concatenation), so it splits into
+    conv_L and conv_R; ``bias`` (C_out,) or None; stride 1, padding k // 2 (the "same" conv of
+    dicc.models.layers). Features (B, C, h, w); ``shifts`` (integers) bounds the shifts that
     ``__call__`` accepts (any subset, in any order, repeats included).
     """
 
@@ -66,7 +55,7 @@ class ShiftedPairConv:
             )
         self.pad = kernel // 2
         self.width = feat_left.shape[-1]
-        shifts = as_shift_list(shifts)
+        shifts = [int(s) for s in shifts]  # checked by the caller (as_shift_list)
         self.margin = max(0, *shifts, *(-s for s in shifts))
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         left = feat_left.contiguous(memory_format=self.memory_format)
@@ -100,7 +89,7 @@ class ShiftedPairConv:
     def __call__(self, shifts: Sequence[int]) -> Tensor:
         """(B * len(shifts), C_out, h, w), shift-major within each batch element like
         dicc.models.matching: row b * S + i holds batch element b at shifts[i]."""
-        shifts = as_shift_list(shifts)
+        shifts = [int(s) for s in shifts]  # checked by the caller (as_shift_list)
         batch, out_channels, height, width = self.left.shape
         origin = self.pad + self.margin  # index of column u = 0 in the right maps
         starts = []
@@ -162,76 +151,3 @@ class ConvReLU(nn.Module):
             x.to(dtype), weight, bias, conv.padding, conv.stride, conv.dilation, conv.groups,
             "relu", [], "",
         )
-
-
-def inference_copy(unet: UNet, channels_last: bool = True) -> UNet:
-    """An eval-only copy of ``unet`` (BN in eval mode), without gradients: every BN folded
-    into the conv before it (the conv gains a bias), conv + ReLU blocks as :class:`ConvReLU`,
-    weights in channels_last. ``level0`` stays (conv, Identity, ReLU): ShiftedPairConv runs
-    its conv."""
-    folded = copy.deepcopy(unet).requires_grad_(False)
-    for name, block in list(folded.named_modules()):
-        if not (isinstance(block, nn.Sequential) and len(block) > 1
-                and isinstance(block[1], nn.modules.batchnorm._BatchNorm)):
-            continue
-        block[0] = fuse_conv_bn_eval(block[0], block[1])
-        block[1] = nn.Identity()
-        if name != "level0" and len(block) == 3 and isinstance(block[2], nn.ReLU):
-            block[0], block[2] = ConvReLU(block[0]), nn.Identity()
-    if channels_last:
-        folded = folded.to(memory_format=torch.channels_last)
-    return folded
-
-
-def _signature(module: nn.Module) -> tuple:
-    # A tensor's _version counts its in-place changes (optimizer steps, load_state_dict,
-    # BN statistics) and data_ptr changes with .to(): together they tell a stale copy.
-    tensors = itertools.chain(module.parameters(), module.buffers())
-    return tuple((t.data_ptr(), t._version, t.dtype) for t in tensors)
-
-
-@torch.compiler.disable  # copying modules is Python bookkeeping, not graph work
-def cached_inference_copy(owner: nn.Module, unet: UNet) -> UNet:
-    """:func:`inference_copy` of ``unet``, cached on ``owner`` until a weight or BN statistic
-    changes."""
-    signature = _signature(unet)
-    cached = getattr(owner, "_inference_unet", None)
-    if cached is None or cached[0] != signature:
-        # A tuple attribute, not a submodule: the copy stays out of state_dict and .to().
-        cached = (signature, inference_copy(unet))
-        owner._inference_unet = cached
-    return cached[1]
-
-
-def split_matching_cost(
-    matching: nn.Module,
-    feat_left: Tensor,
-    feat_right: Tensor,
-    shifts: Sequence[int],
-    mode: str = "parallel",
-    chunk_size: int = 8,
-    fast: bool = False,
-) -> Tensor:
-    """The Matching Net's cost volume (B, len(shifts), h, w) with the first layer split
-    (``fast``: also channels_last and folded BN), equal to dicc.models.matching.match_candidates of
-    the same ``matching`` (a dicc.models.matching.MatchingNet) up to float rounding.
-
-    BN is folded only in eval mode and when no gradient to the weights is asked for, since
-    the folded copy is detached from them; otherwise the live modules run, so training works.
-    """
-    check_feature_pair(feat_left, feat_right)
-    shifts = as_shift_list(shifts)
-    unet: UNet = matching.unet
-    wants_weight_grad = torch.is_grad_enabled() and any(p.requires_grad for p in unet.parameters())
-    if fast and not unet.training and not wants_weight_grad and not torch.compiler.is_exporting():
-        unet = cached_inference_copy(matching, unet)
-    conv, after_conv = unet.level0[0], unet.level0[1:]
-    first = ShiftedPairConv(conv.weight, conv.bias, feat_left, feat_right, shifts,
-                            channels_last=fast)
-    batch, _, height, width = feat_left.shape
-
-    def cost_of_shifts(chunk: list[int]) -> Tensor:
-        decoded = unet.decode_from_level0(after_conv(first(chunk)))[0]
-        return unet.out(decoded).view(batch, len(chunk), height, width)
-
-    return run_in_chunks(cost_of_shifts, shifts, mode, chunk_size)

@@ -19,10 +19,14 @@ upsampling over (D, h, w).
 
 from __future__ import annotations
 
+import copy
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from dicc.models.fast_matching import ConvReLU
 from dicc.models.layers import conv_bn
 
 _MODE = {2: "bilinear", 3: "trilinear"}
@@ -58,14 +62,27 @@ class UNet(nn.Module):
         )
         self.out = _CONV[dims](level0, 1, kernel_size=3, padding=1)
 
+    @property
+    def first_layer(self) -> nn.Module:
+        """The conv that sees the raw input (the first module of ``level0``; BN and ReLU
+        follow it). It is the only layer that does: the skip of level 0 carries its output
+        after BN and ReLU, not the input. The Matching Net's split path runs this conv itself
+        (dicc.models.matching), so it must stay a stride-1 conv."""
+        return self.level0[0]
+
+    def forward_from_first(self, first: Tensor) -> Tensor:
+        """The network after :attr:`first_layer`: its output (N, level0, *spatial) -> cost
+        (N, 1, *spatial). ``forward`` is ``forward_from_first(first_layer(x))``, so an edit
+        here changes every path."""
+        return self.out(self._decode_levels(self.level0[1:](first))[0])
+
     def decode(self, x: Tensor) -> list[Tensor]:
         """Decoder output of every level, finest (level 0, input size) first."""
-        return self.decode_from_level0(self.level0(x))
+        return self._decode_levels(self.level0(x))
 
-    def decode_from_level0(self, first: Tensor) -> list[Tensor]:
-        """:meth:`decode` given the output of ``level0`` (so that it can be computed another
-        way, see dicc.models.fast_matching)."""
-        skips = [first]
+    def _decode_levels(self, skip0: Tensor) -> list[Tensor]:
+        """Encoder and decoder from the output of ``level0`` (after its BN and ReLU)."""
+        skips = [skip0]
         for down in self.down:
             skips.append(down(skips[-1]))
         x = skips.pop()
@@ -78,4 +95,25 @@ class UNet(nn.Module):
         return outputs[::-1]
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.out(self.decode(x)[0])
+        return self.forward_from_first(self.first_layer(x))
+
+    def inference_copy(self, channels_last: bool = True) -> UNet:
+        """An eval-only copy of this network, which must be in eval mode (BN fixed), without
+        gradients, equal to it up to float rounding: every conv2d + BN block (as built by
+        dicc.models.layers.conv_bn) has the BN folded into the conv, which gains a bias, and
+        conv + ReLU blocks run as one dicc.models.fast_matching.ConvReLU; weights in
+        channels_last. :attr:`first_layer` stays a conv (folded, its ReLU apart), so that it
+        can still be run split."""
+        folded = copy.deepcopy(self).requires_grad_(False)
+        for name, block in list(folded.named_modules()):
+            if not (isinstance(block, nn.Sequential) and len(block) > 1
+                    and isinstance(block[0], nn.Conv2d)
+                    and isinstance(block[1], nn.modules.batchnorm._BatchNorm)):
+                continue
+            block[0] = fuse_conv_bn_eval(block[0], block[1])
+            block[1] = nn.Identity()
+            if name != "level0" and len(block) == 3 and isinstance(block[2], nn.ReLU):
+                block[0], block[2] = ConvReLU(block[0]), nn.Identity()
+        if channels_last:
+            folded = folded.to(memory_format=torch.channels_last)
+        return folded

@@ -1,4 +1,5 @@
-"""The optimised Matching Net paths (split, fast) against the plain one.
+"""The optimised Matching Net paths (split, fast) against the plain one: MatchingNet.cost gives
+one network whichever impl runs, and the default path follows edits of the network.
 
 Tolerances: fp32 costs agree within 1e-5 * max|cost| + 1e-6 and disparities within 1e-3 px
 (summing 32 + 32 channels instead of 64, folded BN: float rounding only). bf16 autocast against
@@ -7,16 +8,19 @@ most (with these noisy random weights 0.9%, 0.07 px and 0.42 px were seen; a DIC
 random dots gave 1%, 0.01 px and 0.08 px).
 """
 
+import copy
+
 import pytest
 import torch
 import torch.nn.functional as F
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from torch import nn
 
 import dicc
 from dicc.errors import UsageError
-from dicc.models.fast_matching import ShiftedPairConv, inference_copy
-from dicc.models.matching import shift_right_features
+from dicc.models.fast_matching import ShiftedPairConv
+from dicc.models.matching import MatchingNet, shift_right_features
 
 FP32_REL, FP32_ABS, DISP_PX = 1e-5, 1e-6, 1e-3
 BF16_COST_REL, BF16_DISP_MEAN_PX, BF16_DISP_MAX_PX = 2e-2, 0.15, 1.0
@@ -87,17 +91,23 @@ def test_a_slice_never_reads_right_columns_it_does_not_see(grad):
         assert torch.equal(outs[0], outs[1])  # bit for bit, not within a tolerance
 
 
+def _randomise_batchnorm(module: torch.nn.Module) -> None:
+    """Random BN statistics and affine weights, so that eval BN (and its folding) is not the
+    identity."""
+    generator = torch.Generator().manual_seed(7)
+    for bn in module.modules():
+        if isinstance(bn, torch.nn.modules.batchnorm._BatchNorm):
+            c = bn.num_features
+            bn.running_mean.copy_(0.2 * torch.randn(c, generator=generator))
+            bn.running_var.copy_(0.5 + torch.rand(c, generator=generator))
+            bn.weight.data.copy_(0.5 + torch.rand(c, generator=generator))
+            bn.bias.data.copy_(0.1 * torch.randn(c, generator=generator))
+
+
 def _peaked(model):
     """Random BN statistics and a larger output layer, so that costs span several units and
     soft-argmin disparities depend on them (fresh weights give nearly flat costs)."""
-    generator = torch.Generator().manual_seed(7)
-    for module in model.modules():
-        if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
-            c = module.num_features
-            module.running_mean.copy_(0.2 * torch.randn(c, generator=generator))
-            module.running_var.copy_(0.5 + torch.rand(c, generator=generator))
-            module.weight.data.copy_(0.5 + torch.rand(c, generator=generator))
-            module.bias.data.copy_(0.1 * torch.randn(c, generator=generator))
+    _randomise_batchnorm(model)
     model.matching.unet.out.weight.data.mul_(200.0)
     return model.eval()
 
@@ -187,7 +197,7 @@ def test_the_inference_copy_follows_weight_changes_and_stays_out_of_the_state_di
 def test_inference_copy_folds_batchnorm():
     torch.manual_seed(0)
     unet = _peaked(dicc.build_model("dicc-norefine", max_disp=12)).matching.unet
-    folded = inference_copy(unet, channels_last=False)
+    folded = unet.inference_copy(channels_last=False)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
     x = torch.randn(2, 64, 16, 16)
     with torch.no_grad():
@@ -213,3 +223,112 @@ def test_torch_compile_gives_the_eager_result(peaked_dicc, pair, plain_outputs):
     for out in outs:
         assert _close(out["cost"], plain_outputs["cost"])
         assert (out["disp"] - plain_outputs["disp"]).abs().max() <= DISP_PX
+
+
+# MatchingNet.cost on features of width 24: shifts up to 23 still compare a few columns, 24
+# and beyond none (their right features are all zeros), negative ones shift the other way.
+WIDTH = 24
+SHIFTS = [0, 1, 5, -2, 21, 22, 23, -23, 30]
+
+
+@pytest.fixture(scope="module")
+def net() -> MatchingNet:
+    torch.manual_seed(0)
+    return _peaked(dicc.build_model("dicc-norefine", max_disp=12)).matching
+
+
+@pytest.fixture(scope="module")
+def features() -> tuple[torch.Tensor, torch.Tensor]:
+    generator = torch.Generator().manual_seed(1)
+    return tuple(torch.randn(2, 2, 32, 16, WIDTH, generator=generator))
+
+
+@pytest.fixture(scope="module")
+def by_definition(net, features) -> torch.Tensor:
+    """MatchingNet.forward in eval mode on concat(left, shift(right, s)), one shift at a time."""
+    left, right = features
+    with torch.no_grad():
+        return torch.stack(
+            [net.eval()(left, shift_right_features(right, [s])[:, 0]) for s in SHIFTS], dim=1)
+
+
+@pytest.mark.parametrize("impl", ["plain", "split", "fast"])
+def test_every_impl_in_eval_mode_is_the_network_on_each_shifted_pair(net, features,
+                                                                     by_definition, impl):
+    expected = by_definition
+    with torch.no_grad():
+        cost = net.eval().cost(*features, SHIFTS, impl=impl)
+    assert cost.shape == (2, len(SHIFTS), 16, WIDTH)
+    assert expected.std() > 0.5  # the costs are not flat
+    assert _close(cost, expected)
+
+
+def _training_run(net: MatchingNet, features, impl: str, dtype: torch.dtype):
+    """Cost and gradients (to the right features, the first and a decoder layer's weights)
+    of one training step, on a copy of ``net`` (training updates the running statistics)."""
+    copied = copy.deepcopy(net).train().to(dtype)
+    left, right = (f.detach().to(dtype).requires_grad_(True) for f in features)
+    cost = copied.cost(left, right, SHIFTS, impl=impl)
+    cost.square().mean().backward()
+    unet = copied.unet
+    return cost.detach(), right.grad, unet.first_layer.weight.grad, unet.fuse[2][0].weight.grad
+
+
+@pytest.fixture(scope="module")
+def plain_training(net, features) -> dict[torch.dtype, tuple]:
+    return {dtype: _training_run(net, features, "plain", dtype)
+            for dtype in (torch.float32, torch.float64)}
+
+
+@pytest.mark.parametrize("impl", ["split", "fast"])
+def test_split_and_fast_equal_plain_in_training_mode(net, features, plain_training, impl):
+    # Training BN normalises with the statistics of the batch of all shifts: the same batch
+    # in every impl, and the live modules run (nothing folded), so gradients flow. Costs are
+    # compared in fp32; gradients in float64, because dividing by batch deviations amplifies
+    # fp32 rounding to ~0.3% of the gradient in every impl (plain included).
+    cost, *_ = _training_run(net, features, impl, torch.float32)
+    assert _close(cost, plain_training[torch.float32][0])
+    exact = plain_training[torch.float64]
+    for ours, plain in zip(_training_run(net, features, impl, torch.float64), exact, strict=True):
+        assert (ours - plain).abs().max() <= 1e-10 * plain.abs().max()
+
+
+def test_an_unknown_impl_is_refused(net, features):
+    with pytest.raises(ValueError, match="unknown matching impl 'quick'"):
+        net.cost(*features, [0], impl="quick")
+
+
+def _replace_decoder_conv(model: nn.Module) -> None:
+    """A new conv (fresh weights) in the finest fuse block of the decoder."""
+    block = model.matching.unet.fuse[0]
+    torch.manual_seed(5)
+    block[0] = nn.Conv2d(block[0].in_channels, block[0].out_channels, 3, padding=1, bias=False)
+
+
+def _replace_decoder_activation(model: nn.Module) -> None:
+    """A layer without weights: the ReLU of the finest fuse block becomes a Tanh."""
+    model.matching.unet.fuse[0][2] = nn.Tanh()
+
+
+def _change_a_weight(model: nn.Module) -> None:
+    with torch.no_grad():
+        model.matching.unet.reduce[1][0].weight.mul_(-3.0)
+
+
+@pytest.mark.parametrize(
+    "edit", [_replace_decoder_conv, _replace_decoder_activation, _change_a_weight]
+)
+def test_the_default_path_follows_an_edit_of_the_network(features, edit):
+    torch.manual_seed(0)
+    model = dicc.build_model("dicc-norefine", max_disp=12).eval()
+    assert model.matching_impl == "fast"  # the default
+    with torch.no_grad():
+        _peaked(model)
+        before = model.matching_cost(*features, SHIFTS)  # builds the fast inference copy
+        edit(model)
+        model.eval()  # a new layer starts in training mode
+        after = model.matching_cost(*features, SHIFTS)
+        model.matching_impl = "plain"
+        plain = model.matching_cost(*features, SHIFTS)
+    assert not _close(before, plain)  # the edit changes the network's cost
+    assert _close(after, plain)
