@@ -219,10 +219,11 @@ def _check_spread(name: str, spread: Spread, expected: type | None) -> None:
         return
     _check(expected is not str, f"{flag} {spread.text()}: a text option takes a choice A,B, "
            "not a range")
-    _check(len(spread.values) == 2 and spread.values[0] <= spread.values[1],
-           f"{flag} {spread.text()} must be a range LO:HI with LO <= HI")
+    _check(len(spread.values) == 2, f"{flag} {spread.text()} must be a range LO:HI")
     _check(all(math.isfinite(v) for v in spread.values),
            f"{flag} {spread.text()} must have finite ends")
+    _check(spread.values[0] <= spread.values[1],
+           f"{flag} {spread.text()} must have LO <= HI; swap them")
 
 
 def parse_value(name: str, text: str) -> Value | Spread:
@@ -239,8 +240,8 @@ def parse_value(name: str, text: str) -> Value | Spread:
         values = tuple(expected(part.strip()) if expected is not str else part.strip()
                        for part in parts)
     except ValueError:
-        forms = (f"a {expected.__name__}" if name not in VARIABLE else
-                 f"a {expected.__name__}, a range LO:HI or a choice A,B,C")
+        one = {int: "an integer", float: "a number", str: "a word"}[expected]
+        forms = one if name not in VARIABLE else f"{one}, a range LO:HI or a choice A,B,C"
         raise UsageError(f"{flag} {text!r} is not {forms}") from None
     if any(v == "" for v in values):
         raise UsageError(f"{flag} {text!r} has an empty value; e.g. {flag} a,b")

@@ -186,7 +186,7 @@ def export(source: str | Path, layout: str, out: str | Path,
         raise UsageError(f"--layout {layout!r} is not one of {', '.join(LAYOUTS)}")
     params = read_params(source)  # refuses non-rdsgen files and broken links
     if layout == "kitti" and params.max_disp >= KITTI_MAX_DISP:
-        raise UsageError(f"--layout kitti stores disparities below {KITTI_MAX_DISP:g} px and "
+        raise UsageError(f"--layout kitti stores disparities below 256 px (16 bits of d * 256) and "
                          f"{source} reaches {params.max_disp:g}; export to sceneflow or "
                          "middlebury")
     _check_manifest(out, {"source": _source_id(source, params), "layout": layout})
