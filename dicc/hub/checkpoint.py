@@ -226,6 +226,8 @@ def _build(name: str, options: dict[str, Any], weights: Path) -> nn.Module:
     try:
         defaults = model_options(name)
         for key, value in options.items():
+            if not key.isidentifier():  # keeps the registry's message on one line
+                raise UsageError(f"option name {_short(key)} is not an identifier")
             if key in defaults and not _same_json_type(value, defaults[key]):
                 raise UsageError(f"option {key} must be {type(defaults[key]).__name__}, got "
                                  f"{_short(value)}")

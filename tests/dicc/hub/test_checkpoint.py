@@ -237,6 +237,7 @@ def test_tensors_of_another_dtype_kind_are_refused(tmp_path):
     ({"options": {"max_disp": 300_000_000}}, "max_disp must be at most 4096"),
     ({"options": {"max_disp": 3e8}}, "option max_disp must be int, got 300000000.0"),
     ({"options": {"max_disp": 12, "colour": 1}}, "has no option colour"),
+    ({"options": {"max_disp": 12, "a\nb": 1}}, "option name 'a\\nb' is not an identifier"),
     ({"options": {"max_disp": 12, "chunk_size": [1]}}, "option chunk_size must be int"),
     ({"options": {"max_disp": 12, "matching_mode": {}}}, "option matching_mode must be str"),
 ])

@@ -36,7 +36,8 @@ json_values = st.recursive(
                                                                  max_size=3),
     max_leaves=8,
 )
-option_names = st.sampled_from(sorted({k for n in list_models() for k in model_options(n)}))
+option_names = (st.sampled_from(sorted({k for n in list_models() for k in model_options(n)}))
+                | st.text(max_size=6))
 option_values = json_values | st.integers(-5, 5000) | st.sampled_from(
     ["parallel", "chunked", "fast", "split", "plain", "none", "entropy", "pixels", "features"])
 
