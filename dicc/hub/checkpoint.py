@@ -71,6 +71,11 @@ def checkpoint_files(path: str | Path) -> tuple[Path, Path]:
 # ---------------------------------------------------------------------------- save / load
 
 
+def _dtype_name(dtype: torch.dtype | None) -> str | None:
+    """``float16`` for torch.float16; None for a model without tensors (ssd, sgbm)."""
+    return None if dtype is None else str(dtype).replace("torch.", "")
+
+
 def save_checkpoint(
     model: nn.Module,
     path: str | Path,
@@ -109,7 +114,7 @@ def save_checkpoint(
             "metrics": metrics or {},
             "config": config or {},
             "dataset": dataset or {},
-            "dtype": str(dtype or next(iter(tensors.values())).dtype).replace("torch.", ""),
+            "dtype": _dtype_name(dtype or next((t.dtype for t in tensors.values()), None)),
             "dicc_version": __version__,
             "torch_version": torch.__version__,
             "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

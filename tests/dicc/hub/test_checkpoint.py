@@ -263,3 +263,11 @@ def test_eval_refuses_a_crafted_checkpoint_in_one_line(tmp_path, rds_file):
         assert proc.returncode == 2, (name, proc.stderr)
         assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
         assert proc.stderr.startswith("dicc eval: error:") and f"{name}.safetensors" in proc.stderr
+
+
+@pytest.mark.parametrize("name", ["ssd", "sgbm"])
+def test_a_model_without_tensors_saves_and_loads(tmp_path, name):
+    model = dicc.build_model(name, max_disp=24)
+    checkpoint.save_checkpoint(model, tmp_path / "ck")
+    loaded = dicc.load_checkpoint(tmp_path / "ck")
+    assert loaded.config == model.config and loaded.checkpoint_info["dtype"] is None
