@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 
 import numpy as np
 
@@ -34,8 +34,13 @@ def draw_params(params: RDSParams, frame_seed: int) -> RDSParams:
     if not params.vary:
         return params
     rng = np.random.default_rng([frame_seed, _DRAW_STREAM])
-    return dataclasses.replace(params, vary=(),
-                               **{name: spread.draw(rng) for name, spread in params.vary})
+    # A copy, not dataclasses.replace: RDSParams checked the corners of every spread, which
+    # bound all draws, so validating each frame's values again would only cost time.
+    drawn = copy.copy(params)
+    for name, spread in params.vary:
+        object.__setattr__(drawn, name, spread.draw(rng))
+    object.__setattr__(drawn, "vary", ())
+    return drawn
 
 
 def generate_frame(params: RDSParams, frame_seed: int) -> dict[str, np.ndarray]:
