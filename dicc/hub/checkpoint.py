@@ -71,7 +71,7 @@ def checkpoint_files(path: str | Path) -> tuple[Path, Path]:
 # ---------------------------------------------------------------------------- save / load
 
 
-def _dtype_name(dtype: torch.dtype | None) -> str | None:
+def _saved_dtype(dtype: torch.dtype | None) -> str | None:
     """``float16`` for torch.float16; None for a model without tensors (ssd, sgbm)."""
     return None if dtype is None else str(dtype).replace("torch.", "")
 
@@ -114,7 +114,7 @@ def save_checkpoint(
             "metrics": metrics or {},
             "config": config or {},
             "dataset": dataset or {},
-            "dtype": _dtype_name(dtype or next((t.dtype for t in tensors.values()), None)),
+            "dtype": _saved_dtype(dtype or next((t.dtype for t in tensors.values()), None)),
             "dicc_version": __version__,
             "torch_version": torch.__version__,
             "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
