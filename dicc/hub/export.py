@@ -5,7 +5,7 @@ The exported graph takes ``left`` and ``right`` (B, 3, H, W) float32 in [0, 1] a
 model's own outputs, value checks left out (an ONNX graph cannot raise; validate inputs before
 feeding it). With ``dynamic`` the batch, H and W are free (H, W from the model's minimum up);
 otherwise the graph is fixed to the example size. DICC models are exported with
-``matching_impl`` ``split`` (the first Matching Net layer runs once, dicc.models.fast_matching) or
+``matching_impl`` ``split`` (the first Matching Net layer runs once, MatchingNet.cost) or
 ``plain``; onnxruntime folds BatchNorm itself.
 
 Needs the ``onnx`` extra (onnx, onnxscript; onnxruntime for the check):
