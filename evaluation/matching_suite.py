@@ -9,10 +9,11 @@ Run on the project's models (``pytest -m matching`` in this repository) or on yo
 ``net(left, right)`` with (1, 3, H, W) images in [0, 1] returning the (1, H, W) disparity
 (or a dict with ``disp``).
 
-The frames are random-dot stereograms (``rdsgen``, :data:`PARAMS`: 64 x 128 px, 3-px binary
-dots, disparities 4..24 px, seed 2027, 4 frames): no shading, no edges, no object a network
-could recognise, so the only way to the disparity is to match the two views. Properties, each
-pooled over the frames, on the pixels that are neither holes nor occluded:
+The frames are random-dot stereograms (``rdsgen``, :data:`PARAMS`: 4 frames of 64 x 128 px,
+3-px binary dots, seed 2027, disparities in :data:`DISPARITY_RANGES`, 4..35 px): no shading,
+no edges, no object a network could recognise, so the only way to the disparity is to match
+the two views. Properties, each pooled over the frames, on the pixels that are neither holes
+nor occluded:
 
 - ``accuracy``: bad-3 (percent of pixels more than 3 px off) below :data:`ACCURACY_BAD3`;
 - ``anticorrelated``: with the right view's contrast reversed (255 - right), nothing matches:
@@ -24,24 +25,26 @@ pooled over the frames, on the pixels that are neither holes nor occluded:
   reads the left image barely changes.
 
 Bounds, and the measurements they were set from (pooled over the 4 frames; SGBM and the
-examples search 0..48 px, the shipped checkpoints their own 66 px):
+examples search 0..48 px, the shipped checkpoints their own 0..66 px):
 
-==============  ==========  ========  ======  =======  =========  ================
-property        bound       dicc-rds  SGBM    corrnet  left-only  regression-photo
-==============  ==========  ========  ======  =======  =========  ================
-accuracy        < 25 %      5.8 %     5.2 %   4.4 %    95.7 %     99.6 %
-anticorrelated  > 50 %      97.6 %    96.6 %  86.6 %   95.7 %     99.9 %
-uncorrelated    > 50 %      98.9 %    86.7 %  82.2 %   95.7 %     99.8 %
-binocular       > 2 px      29.2 px   12.5 px 11.2 px  0 px       3.65 px
-==============  ==========  ========  ======  =======  =========  ================
+==============  ======  ========  =======  =======  =========  ================  =========
+property        bound   dicc-rds  SGBM     corrnet  left-only  regression-photo  best
+                                                                                 constant
+==============  ======  ========  =======  =======  =========  ================  =========
+accuracy        < 20 %  3.2 %     2.8 %    3.6 %    86.5 %     89.1 %            52.3 %
+anticorrelated  > 40 %  88.6 %    96.1 %   84.4 %   86.5 %     93.0 %            52.3 %
+uncorrelated    > 40 %  93.8 %    88.4 %   81.9 %   86.5 %     89.9 %            52.3 %
+binocular       > 2 px  21.5 px   15.0 px  10.1 px  0 px       3.9 px            0 px
+==============  ======  ========  =======  =======  =========  ================  =========
 
-(corrnet is ``examples/corrnet.py``, the block matcher written as a network.) Each bound
-leaves a wide margin to the models that must pass: 4 times the worst accuracy (5.8 %), under
-a third of the allowed matched pixels for the collapse (corrnet still gets 18 % right against
-the 50 % allowed), 5 times below the smallest change (11.2 px); and the controls that must fail
-lie far on the other side. A constant prediction in the middle of the range scores bad-3 near
-70 % on these frames, so a network that gives up on an unmatchable pair passes the collapse
-properties, as it should.
+(corrnet is ``examples/corrnet.py``, the block matcher written as a network; "best constant"
+is the one disparity, 13 px, that scores best on all frames.) Each bound leaves a wide margin
+to the models that must pass: over 5 times their worst accuracy (3.6 %); for the collapse,
+3 times the share of pixels they still get right (corrnet: 18 % against the 60 % allowed);
+5 times below their smallest change (10.1 px). The controls that must fail lie far on the
+other side, and so does a constant guess on accuracy (2.6 times the bound). A network that
+gives up on an unmatchable pair and answers a constant passes the collapse properties, as it
+should.
 
 Without ``--stereo-model`` the suite runs on ``dicc-rds`` and SGBM, which must pass, and on two
 negative controls that must fail (the suite asserts the failure): :func:`make_left_only`, a
@@ -52,6 +55,7 @@ which guesses from context and collapses on random dots
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,11 +68,15 @@ from dicc.evaluation import metrics
 from dicc.evaluation.pytest_plugin import StereoCase
 from rdsgen import RDSParams, frame_seed, generate_frame
 
-PARAMS = RDSParams(n=4, height=64, width=128, max_disp=24.0, min_disp=4.0, seed=2027,
-                   max_objects=3)
+# The frames' size, seed and dots; frame i spans the disparities DISPARITY_RANGES[i] (pixels).
+# The ranges climb from frame to frame so that no constant guess is right on most frames:
+# rdsgen keeps a frame's background in the far 40 % of its range, where a constant in the
+# middle of a single range would already be within 3 px of most pixels.
+PARAMS = RDSParams(n=4, height=64, width=128, seed=2027, max_objects=3)
+DISPARITY_RANGES = ((4.0, 20.0), (9.0, 25.0), (14.0, 30.0), (19.0, 35.0))
 UNRELATED_SEED = PARAMS.seed + 1  # the frames whose right views are the unrelated ones
-ACCURACY_BAD3 = 25.0  # percent, upper bound
-COLLAPSE_BAD3 = 50.0  # percent, lower bound
+ACCURACY_BAD3 = 20.0  # percent, upper bound
+COLLAPSE_BAD3 = 40.0  # percent, lower bound
 BINOCULAR_CHANGE = 2.0  # pixels, lower bound on the mean |disparity change|
 
 CONDITIONS = ("paired", "anticorrelated", "uncorrelated")
@@ -90,11 +98,13 @@ def _image(grey: np.ndarray) -> Tensor:
 
 
 def suite_frames() -> list[Frame]:
-    """The suite's frames (:data:`PARAMS`), each with its three right views."""
+    """The suite's frames (:data:`PARAMS`, :data:`DISPARITY_RANGES`), each with its three
+    right views."""
     frames = []
-    for i in range(PARAMS.n):
-        frame = generate_frame(PARAMS, frame_seed(PARAMS.seed, i))
-        other = generate_frame(PARAMS, frame_seed(UNRELATED_SEED, i))
+    for i, (low, high) in enumerate(DISPARITY_RANGES):
+        params = dataclasses.replace(PARAMS, min_disp=low, max_disp=high)
+        frame = generate_frame(params, frame_seed(PARAMS.seed, i))
+        other = generate_frame(params, frame_seed(UNRELATED_SEED, i))
         left = _image(frame["left"])
         rights = {"paired": frame["right"], "anticorrelated": 255 - frame["right"],
                   "uncorrelated": other["right"]}

@@ -230,3 +230,18 @@ def test_every_invariance_option_changes_what_runs(tmp_path):
 def test_a_stereo_case_prints_as_its_id():
     case = StereoCase("user_models:make", torch.nn.Conv2d(3, 8, 3), None)
     assert repr(case) == "StereoCase(user_models:make)"
+
+
+def test_a_stereo_model_no_test_ran_on_is_an_error(tmp_path):
+    (tmp_path / "user_models.py").write_text(USER_MODELS)
+    command = [
+        sys.executable, "-m", "pytest", "--pyargs", "dicc.evaluation.invariance_suite",
+        "-m", "invariance", "-k", "no_such_test", "--stereo-model", "user_models:make_correlation",
+        "-p", "no:cacheprovider", "-q",
+    ]
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    result = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 1, result.stdout[-2000:]
+    assert "ERROR: no invariance or matching test applies to user_models:make_correlation: no " \
+           "test of the suites was selected" in result.stdout

@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from dicc.evaluation.matching_suite import (  # noqa: F401  (collected by pytest)
+    ACCURACY_BAD3,
+    DISPARITY_RANGES,
     PARAMS,
+    _bad3,
     _check,
     frames,
     outputs,
@@ -26,7 +29,17 @@ def test_the_frames_carry_the_three_right_views():
     assert np.allclose((anti + right).numpy(), 1.0)  # 255 - right, in [0, 1]
     unrelated = frame.views["uncorrelated"][1]
     assert frame.views["uncorrelated"][0] is left and not (unrelated == right).all()
-    assert frame.scored.mean() > 0.5 and frame.disp.max() <= PARAMS.max_disp
+    assert frame.scored.mean() > 0.5
+
+
+def test_no_constant_guess_comes_near_the_accuracy_bound():
+    # A context guesser that learnt where RDS backgrounds lie must not pass for a matcher.
+    rds = suite_frames()
+    for frame, (low, high) in zip(rds, DISPARITY_RANGES, strict=True):
+        assert low <= frame.disp.min() and frame.disp.max() <= high
+    best = min(_bad3([np.full(f.disp.shape, c, np.float32) for f in rds], rds)
+               for c in np.arange(0.0, 48.0, 0.5))
+    assert best > 2 * ACCURACY_BAD3, best
 
 
 def test_a_failure_gives_the_figure_beside_the_bound_in_one_line():
