@@ -23,11 +23,15 @@ import numpy as np
 
 from rdsgen.errors import UsageError
 
-TEXTURES = ("dots", "photo")
+TEXTURES = ("dots", "photo", "photo2")
 _TYPES = {"int": int, "float": float, "str": str}  # field annotations are strings here
 # Fields that a frame may draw from a Spread (the scene and texture statistics).
 VARIABLE = ("max_disp", "min_disp", "dot_size", "dot_density", "dot_levels", "noise",
-            "contrast", "correlation", "texture", "min_objects", "max_objects", "max_slope")
+            "contrast", "correlation", "texture", "min_objects", "max_objects", "max_slope",
+            "photometric")
+# Fields added after rdsgen 0.1.0, with the default that renders as 0.1.0 did: the JSON holds
+# them only when they differ, so files written before them (and without them) read the same.
+LATER_DEFAULTS = {"photometric": 0.0, "vary": ()}
 Value = int | float | str
 
 
@@ -93,6 +97,9 @@ class RDSParams:
     min_objects: int = _opt(1, "fewest foreground objects per frame")
     max_objects: int = _opt(5, "most foreground objects per frame")
     max_slope: float = _opt(0.5, "largest disparity gradient of a surface, pixels per pixel")
+    photometric: float = _opt(
+        0.0, "strength in [0, 1] of per-view camera differences: exposure, gamma, vignetting, "
+        "blur and sensor noise drawn for each view (0 = none)")
     vary: tuple[tuple[str, Spread], ...] = _opt((), "fields drawn per frame", cli=False)
 
     def __post_init__(self) -> None:
@@ -111,7 +118,8 @@ class RDSParams:
         if self.vary:
             # One order (by name) for every way of building the params, the JSON's included:
             # frames draw their values in this order.
-            object.__setattr__(self, "vary", tuple(sorted(self.vary, key=lambda item: item[0])))
+            ordered = tuple(sorted(self.vary, key=lambda item: item[0]))
+            object.__setattr__(self, "vary", ordered)
             self._spread_bounds()
         _validate(self)
 
@@ -150,11 +158,15 @@ class RDSParams:
         return self.n - self.n_test
 
     def to_dict(self) -> dict[str, Any]:
-        """Field -> value; ``vary`` (name -> {"range" or "choice": values}) only when set."""
-        data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        data["vary"] = {name: spread.to_json() for name, spread in self.vary}
-        if not self.vary:
-            del data["vary"]
+        """Field -> value; LATER_DEFAULTS fields only when they differ from it, ``vary`` as
+        name -> {"range" or "choice": values}."""
+        data = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name not in LATER_DEFAULTS or value != LATER_DEFAULTS[f.name]:
+                data[f.name] = value
+        if self.vary:
+            data["vary"] = {name: spread.to_json() for name, spread in self.vary}
         return data
 
     def to_json(self) -> str:
@@ -166,7 +178,7 @@ class RDSParams:
         silently defaulted parameter would regenerate different frames."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
-        missing = sorted(names - set(data) - {"vary"})  # absent: nothing varies
+        missing = sorted(names - set(data) - set(LATER_DEFAULTS))
         if unknown:
             raise UsageError(
                 f"unknown rdsgen parameter(s) {', '.join(unknown)}; "
@@ -255,7 +267,7 @@ def _check(ok: bool, message: str) -> None:
 
 def _validate(p: RDSParams) -> None:
     for name in ("test_fraction", "max_disp", "min_disp", "dot_density", "noise", "contrast",
-                 "correlation", "max_slope"):
+                 "correlation", "max_slope", "photometric"):
         _check(math.isfinite(getattr(p, name)), f"{_flag(name)} must be a finite number")
     _check(0 < p.n < 2**63, f"--n {p.n} must be a frame count in [1, 2**63)")
     _check(0 <= p.seed < 2**63, f"--seed {p.seed} must be in [0, 2**63)")
@@ -289,6 +301,8 @@ def _validate(p: RDSParams) -> None:
     # Above 1 px/px a surface would fold over itself in one of the views (the renderer inverts
     # x -> x +- d(x)/2, which must stay monotonic).
     _check(0.0 <= p.max_slope <= 1.0, f"--max-slope {p.max_slope:g} must be in [0, 1]")
+    _check(0.0 <= p.photometric <= 1.0,
+           f"--photometric {p.photometric:g} must be in [0, 1] (0 = identical cameras)")
 
 
 # Common mixes for `rdsgen --preset NAME`; explicit options override a preset's values.

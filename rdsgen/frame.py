@@ -7,6 +7,7 @@ import copy
 import numpy as np
 
 from rdsgen.config import RDSParams
+from rdsgen.photometric import camera
 from rdsgen.render import ViewPixels, render_views
 from rdsgen.scene import Scene, make_scene
 from rdsgen.texture import INTENSITY_MAX, INTENSITY_MIN, make_textures
@@ -73,8 +74,8 @@ def render_frame(scene: Scene, texture_left: np.ndarray, texture_right: np.ndarr
     rng supplies the sensor noise."""
     pix_l, pix_r = render_views(scene, texture_left, texture_right)
     return {
-        "left": _photometric(pix_l, 1.0, params.noise, rng),
-        "right": _photometric(pix_r, params.contrast, params.noise, rng),
+        "left": _photometric(pix_l, 1.0, params, rng),
+        "right": _photometric(pix_r, params.contrast, params, rng),
         "disp_left": _quantise(pix_l.disp),
         "disp_right": _quantise(pix_r.disp),
         "occ_left": pix_l.occ,
@@ -84,16 +85,18 @@ def render_frame(scene: Scene, texture_left: np.ndarray, texture_right: np.ndarr
     }
 
 
-def _photometric(view: ViewPixels, contrast: float, noise: float,
+def _photometric(view: ViewPixels, contrast: float, params: RDSParams,
                  rng: np.random.Generator) -> np.ndarray:
-    """Contrast about mid-grey and Gaussian noise, then uint8 with holes at 0 and textured
-    pixels kept in 1..255."""
+    """Contrast about mid-grey, the view's camera (params.photometric > 0) and Gaussian
+    noise (params.noise), then uint8 with holes at 0 and textured pixels kept in 1..255."""
     value = view.mean
     if contrast != 1.0:
         mid = (INTENSITY_MIN + INTENSITY_MAX) / 2
         value = mid + contrast * (value - mid)
-    if noise > 0:
-        value = value + rng.normal(0.0, noise, value.shape).astype(np.float32)
+    if params.photometric > 0:  # draws nothing at 0: frames render as before it existed
+        value = camera(value, view.hole, params.photometric, rng)
+    if params.noise > 0:
+        value = value + rng.normal(0.0, params.noise, value.shape).astype(np.float32)
     out = np.clip(np.rint(value), 1, 255).astype(np.uint8)
     out[view.hole] = 0
     return out

@@ -76,7 +76,7 @@ def write_preview(h5_path: str | Path, png_path: str | Path, count: int = 4) -> 
             if params.vary:
                 drawn = read_frame_params(h5_path, split)
                 labels.extend(frame_label(drawn, [n for n, _ in params.vary], i) for i in shown)
-    texture = f"dots of {params.dot_size} px" if params.texture == "dots" else "photo"
+    texture = f"dots of {params.dot_size} px" if params.texture == "dots" else params.texture
     title = (f"{Path(h5_path).name}: {texture}, "
              f"disparity {params.min_disp:g}..{params.max_disp:g} px")
     if params.vary:

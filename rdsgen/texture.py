@@ -1,5 +1,7 @@
 """Surface textures on the cyclopean grid: random dots, or patches of the photos that
-scikit-image ships (offline), one texture per scene layer.
+scikit-image ships (offline), one texture per scene layer. ``photo2`` widens the photo
+domain: every suitable offline scikit-image picture (PHOTOS2) and procedural textures
+(fractal noise, stripes, checkerboards, gradients, low-texture patches).
 
 Intensities of textured points lie in [INTENSITY_MIN, INTENSITY_MAX]; 0 is reserved for holes
 (view pixels that no textured point reaches), so a textured pixel is never 0.
@@ -22,6 +24,15 @@ INTENSITY_MAX = 255
 # Photos of textured natural scenes shipped inside scikit-image (no download needed).
 PHOTOS = ("astronaut", "camera", "chelsea", "coffee", "rocket", "gravel", "brick", "grass",
           "hubble_deep_field", "immunohistochemistry", "coins", "moon")
+# Every picture of scikit-image's data module that loads without a download (checked with
+# scikit-image 0.24: brain, eagle, lily, ... need pooch and the network) and is a real
+# photograph or scan. Left out: stereo_motorcycle (a benchmark that this project evaluates
+# on), synthetic drawings (checkerboard, colorwheel, logo, shepp_logan_phantom, which the
+# procedural textures cover), binary masks (binary_blobs, horse) and 25-px faces (lfw_subset).
+PHOTOS2 = (*PHOTOS, "cat", "cell", "clock", "microaneurysms", "page", "retina", "text")
+PROCEDURAL = ("fractal", "stripes", "checkerboard", "gradient", "low_texture")
+# photo2: the share of layers that get a procedural texture instead of a photo.
+PROCEDURAL_SHARE = 0.4
 
 
 def make_textures(rng: np.random.Generator, params: RDSParams, n_layers: int, height: int,
@@ -37,8 +48,11 @@ def make_textures(rng: np.random.Generator, params: RDSParams, n_layers: int, he
     if params.texture == "dots":
         left = _dots(rng, params, shape)
         cell = params.dot_size
-    else:
+    elif params.texture == "photo":
         left = np.stack([_photo_patch(rng, height, cyc_width) for _ in range(n_layers)])
+        cell = 1
+    else:
+        left = np.stack([_photo2_patch(rng, height, cyc_width) for _ in range(n_layers)])
         cell = 1
     p_flip = (1.0 - params.correlation) / 2.0
     if p_flip == 0.0:
@@ -88,10 +102,11 @@ def _photo(name: str) -> np.ndarray:
     return np.ascontiguousarray(image, dtype=np.uint8)
 
 
-def _photo_patch(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
-    """A random crop of a random photo, rescaled 0.5x-2x, maybe mirrored, mapped to
-    [INTENSITY_MIN, INTENSITY_MAX], shape (height, width) uint8."""
-    image = _photo(PHOTOS[int(rng.integers(len(PHOTOS)))])
+def _photo_patch(rng: np.random.Generator, height: int, width: int,
+                 photos: tuple[str, ...] = PHOTOS) -> np.ndarray:
+    """A random crop of a random photo of `photos`, rescaled 0.5x-2x, maybe mirrored,
+    mapped to [INTENSITY_MIN, INTENSITY_MAX], shape (height, width) uint8."""
+    image = _photo(photos[int(rng.integers(len(photos)))])
     ih, iw = image.shape
     # Zoom factor output/source: the crop must fit inside the photo.
     zoom = max(rng.uniform(0.5, 2.0), height / ih, width / iw)
@@ -102,3 +117,80 @@ def _photo_patch(rng: np.random.Generator, height: int, width: int) -> np.ndarra
         patch = patch[:, ::-1]
     lut = np.round(INTENSITY_MIN + (INTENSITY_MAX - INTENSITY_MIN) * np.arange(256) / 255.0)
     return lut.astype(np.uint8)[patch]
+
+
+def _photo2_patch(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A photo2 layer texture, (height, width) uint8 in [INTENSITY_MIN, INTENSITY_MAX]: a
+    procedural texture (PROCEDURAL_SHARE of the layers) or a patch of PHOTOS2."""
+    if rng.random() >= PROCEDURAL_SHARE:
+        return _photo_patch(rng, height, width, PHOTOS2)
+    kind = PROCEDURAL[int(rng.integers(len(PROCEDURAL)))]
+    unit = _PROCEDURES[kind](rng, height, width)  # float in [0, 1]
+    span = INTENSITY_MAX - INTENSITY_MIN
+    return np.rint(INTENSITY_MIN + span * np.clip(unit, 0.0, 1.0)).astype(np.uint8)
+
+
+def _grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(y, x) pixel-centre coordinates, (height, 1) and (1, width) float32."""
+    return (np.arange(height, dtype=np.float32)[:, None] + 0.5,
+            np.arange(width, dtype=np.float32)[None, :] + 0.5)
+
+
+def _fractal(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """1/f-like noise: octaves of smoothly upsampled white noise, amplitude halving (times a
+    random persistence) with each doubling of frequency; (height, width) in [0, 1]."""
+    persistence = rng.uniform(0.4, 0.7)
+    total = np.zeros((height, width), np.float32)
+    amplitude, cell = 1.0, max(height, width) / 2
+    while cell >= 1:
+        coarse = rng.random((int(height / cell) + 2, int(width / cell) + 2), dtype=np.float32)
+        big = cv2.resize(coarse, None, fx=cell, fy=cell, interpolation=cv2.INTER_CUBIC)
+        total += amplitude * big[:height, :width]
+        amplitude *= persistence
+        cell /= 2
+    lo, hi = float(total.min()), float(total.max())
+    return (total - lo) / max(hi - lo, 1e-6)
+
+
+def _stripes(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """Sinusoidal or square stripes of random period (3-40 px) and orientation."""
+    y, x = _grid(height, width)
+    theta = rng.uniform(0, np.pi)
+    phase = (np.cos(theta) * x + np.sin(theta) * y) * (2 * np.pi / rng.uniform(3, 40))
+    wave = np.sin(phase + rng.uniform(0, 2 * np.pi))
+    if rng.random() < 0.5:
+        wave = np.sign(wave)
+    return 0.5 + 0.5 * rng.uniform(0.3, 1.0) * wave
+
+
+def _checkerboard(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A checkerboard of random square size (2-32 px), slightly rotated, two random greys."""
+    y, x = _grid(height, width)
+    angle, size = rng.uniform(-0.3, 0.3), rng.uniform(2, 32)
+    u = (np.cos(angle) * x - np.sin(angle) * y) / size
+    v = (np.sin(angle) * x + np.cos(angle) * y) / size
+    odd = (np.floor(u).astype(np.int64) + np.floor(v).astype(np.int64)) % 2 == 1
+    dark, light = np.sort(rng.uniform(0, 1, 2))
+    return np.where(odd, light, dark).astype(np.float32)
+
+
+def _gradient(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A smooth linear ramp of random direction and range: almost no texture to match."""
+    y, x = _grid(height, width)
+    theta = rng.uniform(0, 2 * np.pi)
+    ramp = (np.cos(theta) * x + np.sin(theta) * y) / max(height, width)
+    ramp -= ramp.min()
+    lo, span = rng.uniform(0, 0.6), rng.uniform(0.1, 0.4)
+    return lo + span * ramp / max(float(ramp.max()), 1e-6)
+
+
+def _low_texture(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A flat grey with faint fine noise (1-3 grey levels of 222): a wall or a sky."""
+    base = rng.uniform(0.1, 0.9)
+    faint = rng.uniform(1, 3) / (INTENSITY_MAX - INTENSITY_MIN)
+    noise = rng.standard_normal((height, width), dtype=np.float32)
+    return base + faint * cv2.GaussianBlur(noise, (0, 0), rng.uniform(0.5, 2.0))
+
+
+_PROCEDURES = {"fractal": _fractal, "stripes": _stripes, "checkerboard": _checkerboard,
+               "gradient": _gradient, "low_texture": _low_texture}

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rdsgen import RDSParams
+from rdsgen.config import LATER_DEFAULTS
 from rdsgen.errors import UsageError
 
 
@@ -73,8 +74,9 @@ valid_params = st.builds(
 def test_json_round_trip_keeps_every_parameter(params):
     text = params.to_json()
     data = json.loads(text)
-    # `vary` is written only when a parameter varies, so fixed params read as before.
-    assert set(data) == {f.name for f in dataclasses.fields(RDSParams)} - {"vary"}
+    # Fields added later (vary, photometric) are written only when they differ from the
+    # default that renders as before them, so such params read and write as before.
+    assert set(data) == {f.name for f in dataclasses.fields(RDSParams)} - set(LATER_DEFAULTS)
     assert RDSParams.from_json(text) == params
 
 
