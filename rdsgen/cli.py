@@ -23,7 +23,7 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
@@ -105,7 +105,7 @@ def _cli_fields() -> list[dataclasses.Field]:
     return [f for f in dataclasses.fields(RDSParams) if f.metadata.get("cli", True)]
 
 
-def _value_parser(name: str):  # noqa: ANN202 (an argparse type callable)
+def _value_parser(name: str) -> Callable[[str], object]:
     """argparse type of field `name`: its message becomes 'argument --x: MESSAGE'."""
     def parse(text: str) -> object:
         try:

@@ -117,8 +117,10 @@ class RDSParams:
                 )
         if self.vary:
             # One order (by name) for every way of building the params, the JSON's included:
-            # frames draw their values in this order.
-            ordered = tuple(sorted(self.vary, key=lambda item: item[0]))
+            # frames draw their values in this order. Integers given for a float option are
+            # floats, as for single values.
+            ordered = tuple(sorted(((name, _as_float(spread) if _float_field(name) else spread)
+                                    for name, spread in self.vary), key=lambda item: item[0]))
             object.__setattr__(self, "vary", ordered)
             self._spread_bounds()
         _validate(self)
@@ -210,6 +212,17 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
+def _float_field(name: str) -> bool:
+    return any(f.name == name and f.type == "float" for f in dataclasses.fields(RDSParams))
+
+
+def _as_float(spread: Spread) -> Spread:
+    """`spread` with int values made floats (other values are left for _check_spread)."""
+    values = tuple(float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+                   for v in spread.values)
+    return Spread(spread.kind, values)
+
+
 def _spread_from_json(name: str, spec: object) -> Spread:
     if not (isinstance(spec, dict) and len(spec) == 1 and isinstance(values := next(
             iter(spec.values())), list)):
@@ -249,8 +262,7 @@ def parse_value(name: str, text: str) -> Value | Spread:
                          "frame")
     parts = text.split(":" if kind == "range" else ",") if kind else [text]
     try:
-        values = tuple(expected(part.strip()) if expected is not str else part.strip()
-                       for part in parts)
+        values = tuple(expected(part.strip()) for part in parts)
     except ValueError:
         one = {int: "an integer", float: "a number", str: "a word"}[expected]
         forms = one if name not in VARIABLE else f"{one}, a range LO:HI or a choice A,B,C"

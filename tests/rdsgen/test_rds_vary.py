@@ -12,6 +12,7 @@ import pytest
 
 from rdsgen.cli import build_parser, main, params_from_args
 from rdsgen.config import RDSParams, Spread, make_params
+from rdsgen.errors import UsageError
 from rdsgen.frame import draw_params, generate_frame
 from rdsgen.generate import write_dataset
 from rdsgen.io import merge_shards, read_frame, read_frame_params, read_params, regenerate_frame
@@ -145,3 +146,15 @@ def test_the_preview_labels_each_frame_with_its_drawn_values(varied, tmp_path):
     png = tmp_path / "p.png"
     write_preview(varied, png, count=2)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_integer_ends_of_a_float_range_are_floats_and_bad_spreads_are_refused():
+    params = make_params({"noise": Spread("range", (0, 8)), "contrast": Spread("choice", (1,))})
+    assert dict(params.vary)["noise"] == Spread("range", (0.0, 8.0))
+    assert isinstance(draw_params(params, 5).noise, float)
+    with pytest.raises(UsageError, match="--dot-size 1.5:3.0 must hold int values"):
+        make_params({"dot_size": Spread("range", (1.5, 3.0))})
+    with pytest.raises(UsageError, match="--seed cannot vary per frame"):
+        make_params({"seed": Spread("range", (1, 3))})
+    with pytest.raises(UsageError, match="'vary' of 'noise' is not"):
+        RDSParams.from_dict({**RDSParams().to_dict(), "vary": {"noise": [0, 1]}})
