@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import dicc.evaluation.invariance_suite as invariance_suite
 from dicc.evaluation.matching_suite import PARAMS
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -19,6 +20,7 @@ sys.path.insert(0, str(EXAMPLES))  # the examples are modules of that folder, no
 from corrnet import make as make_corrnet  # noqa: E402
 
 SUITES = ["--pyargs", "dicc.evaluation.invariance_suite", "dicc.evaluation.matching_suite"]
+INVARIANCE_TESTS = {name for name in vars(invariance_suite) if name.startswith("test_")}
 FAST = ["--invariance-examples", "2", "-p", "no:cacheprovider", "-q", "-rs"]
 
 
@@ -64,12 +66,12 @@ def test_each_example_gets_the_verdict_it_deserves(tmp_path):
     assert "binocular property violated: replacing the right view by an unrelated one " \
            "changes the disparity by 0.00 px on average (bound: above 2 px)" in result.stdout
     # regressnet: the invariance suite does not apply (skipped, with why); the matching runs.
-    regress = {name: o for name, o in outcomes.items() if name.endswith("[regressnet:make]")}
-    invariance = {n: o for n, o in regress.items() if "dots" not in n and "view" not in n}
-    assert set(invariance.values()) == {"skipped"}
+    invariance = {o for name, o in outcomes.items() if name.endswith("[regressnet:make]")
+                  and name.partition("[")[0] in INVARIANCE_TESTS}
+    assert invariance == {"skipped"}
     assert "regressnet:make exposes no features()/matching_cost(): the invariance suite " \
            "does not apply; run -m matching" in result.stdout
-    assert regress["test_random_dots_are_matched[regressnet:make]"] != "skipped"
+    assert outcomes["test_random_dots_are_matched[regressnet:make]"] != "skipped"
     assert "no invariance or matching test applies" not in result.stdout
 
 
