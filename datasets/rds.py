@@ -86,7 +86,8 @@ def _plausible_disparity(value: object) -> bool:
 
 
 class RDSDataset(StereoDataset):
-    """RDS frames of one split: ``valid`` excludes holes, ``noc`` also excludes occlusions.
+    """RDS frames of one split: ``valid`` excludes holes, ``noc`` also excludes occlusions;
+    ``disp`` is 0 at holes (the file keeps the disparity of the surface there).
 
     ``root``: the .h5 file. ``max_disp`` defaults to the file's ``params["max_disp"]``.
     """
