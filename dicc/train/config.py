@@ -15,6 +15,7 @@ import dataclasses
 import difflib
 import json
 import math
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,11 +35,12 @@ class TrainConfig:
 
     # What to train, on what. `data`/`val_data` are dataset specs ("kitti2015:/path",
     # a plain *.h5 file means RDS). val_data "" evaluates on `data`'s `val_split`,
-    # "none" turns evaluation off. max_disp 0 takes the training data's own range (the RDS
-    # file's, 192 for SceneFlow and KITTI, 48 for ETH3D) rounded up to a multiple of 3.
+    # "none" turns evaluation off. max_disp None (not set) takes the training data's own range
+    # (the RDS file's, 192 for SceneFlow and KITTI, 48 for ETH3D) rounded up to a multiple of
+    # 3. "Not set" is None in every config of the project; a count of 0 means none.
     model: str = "dicc"
     model_options: dict[str, Any] = field(default_factory=dict)
-    max_disp: int = 0
+    max_disp: int | None = None
     data: str = ""
     data_options: dict[str, Any] = field(default_factory=dict)
     train_split: str = "train"
@@ -114,7 +116,7 @@ class TrainConfig:
         """Raise UsageError for the first setting that cannot work; returns self."""
         positive = ("batch_size", "log_interval")
         non_negative = (
-            "max_disp", "steps", "epochs", "warmup", "lr_step", "eval_interval", "eval_frames",
+            "steps", "epochs", "warmup", "lr_step", "eval_interval", "eval_frames",
             "save_interval", "num_workers", "threads", "stop_after", "time_limit",
             "grad_clip", "weight_decay", "min_lr", "brightness", "contrast", "gamma", "noise",
             "vertical_jitter",
@@ -126,6 +128,9 @@ class TrainConfig:
             value = getattr(self, name)
             if value < 0 or not math.isfinite(value):
                 raise UsageError(f"{name} must be >= 0, got {value}")
+        if self.max_disp is not None and self.max_disp <= 0:
+            raise UsageError(f"max_disp must be positive, got {self.max_disp}: leave it out to "
+                             "take the training data's own range")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise UsageError(f"lr must be a positive number, got {self.lr}")
         if self.steps == 0 and self.epochs == 0:
@@ -155,6 +160,9 @@ def _field_types() -> dict[str, Any]:
 def _coerce(name: str, value: Any, kind: Any) -> Any:
     """`value` as the field's type, or UsageError naming the field and what it expects."""
     origin = typing.get_origin(kind)
+    if origin in (typing.Union, types.UnionType):  # an optional field: None means not set
+        (inner,) = [t for t in typing.get_args(kind) if t is not type(None)]
+        return None if value is None else _coerce(name, value, inner)
     if origin is dict:
         if not isinstance(value, dict):
             raise UsageError(f"{name} expects a table of options, got {value!r}")
@@ -299,7 +307,9 @@ def to_toml(config: TrainConfig) -> str:
     """The config as TOML text that :func:`load` reads back to an equal config."""
     values = config.to_dict()
     tables = {k: v for k, v in values.items() if isinstance(v, dict)}
-    lines = [f"{k} = {_toml_value(v)}" for k, v in values.items() if k not in tables]
+    # TOML has no null: a field that is not set is left out, and reads back as None.
+    lines = [f"{k} = {_toml_value(v)}" for k, v in values.items()
+             if k not in tables and v is not None]
     for name, table in tables.items():
         lines += ["", f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
     return "\n".join(lines) + "\n"

@@ -51,7 +51,7 @@ def open_dataset(spec: str, split: str, cfg: TrainConfig, transform=None) -> Ste
     """The dataset named by `spec` (``kitti2015:/path``, ``rds.h5``...) for one split."""
     name, root = parse_dataset_spec(spec)
     return get_dataset(
-        name, root=root, split=split, max_disp=cfg.max_disp or None, transform=transform,
+        name, root=root, split=split, max_disp=cfg.max_disp, transform=transform,
         **cfg.data_options,
     )
 

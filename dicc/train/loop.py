@@ -94,7 +94,7 @@ def _run(cfg: TrainConfig, ctx: distributed.Context, signals: session.StopSignal
     autocast(ctx.device, cfg.precision)
     train_set, val_set = open_datasets(cfg)
     check_ground_truth(train_set, cfg.data)
-    if not cfg.max_disp:
+    if cfg.max_disp is None:
         # The data's own range, rounded up to what the cost volumes need.
         cfg = dataclasses.replace(cfg, max_disp=round_max_disp(train_set.max_disp))
     model = session.new_model(cfg, ctx.device, ctx.is_main)

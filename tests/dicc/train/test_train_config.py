@@ -129,3 +129,14 @@ def test_resume_takes_the_runs_config_and_resets_session_settings(tmp_path):
         resolve(_args("--resume", str(run), "--config", "x.toml"))
     with pytest.raises(UsageError, match="no config.toml"):
         for_resume(tmp_path)
+
+
+def test_max_disp_not_set_is_none_and_round_trips_through_toml(tmp_path):
+    config = TrainConfig(data="rds.h5")
+    path = tmp_path / "c.toml"
+    path.write_text(to_toml(config))
+    assert config.max_disp is None and "max_disp" not in path.read_text()
+    assert load(path) == config
+    assert apply(config, {"max_disp": 24}, "test").max_disp == 24
+    with pytest.raises(UsageError, match="max_disp must be positive, got 0: leave it out"):
+        TrainConfig(data="rds.h5", max_disp=0).validate()
