@@ -66,7 +66,7 @@ class LoadedModel:
     model: Any
     spec: str  # what the user passed
     name: str  # registry name, or the user network's spec / file name
-    source: str  # checkpoint | pretrained | registry | factory | torchscript | onnx
+    source: str  # checkpoint | pretrained | registry | factory | torchscript | onnx | python
     max_disp: int
     device: torch.device
     config: dict[str, Any]
@@ -75,7 +75,7 @@ class LoadedModel:
 
 
 def resolve_model(
-    spec: str,
+    spec: Any,
     max_disp: int | None = None,
     device: torch.device | str = "cpu",
     allow_untrained: bool = False,
@@ -83,11 +83,16 @@ def resolve_model(
 ) -> LoadedModel:
     """Build or load the model that ``spec`` names, in eval mode on ``device``.
 
-    ``max_disp`` (pixels) overrides a checkpoint's own range (the weights do not depend on
-    it for per-shift models; where they do, the mismatch is a UsageError); for a model built
-    from scratch, ``None`` means ``default_max_disp``.
+    ``spec`` is one of the texts of the module docstring, or a network object itself (a
+    ``torch.nn.Module`` or any callable ``net(left, right)``), which is put behind the
+    adapter as it is. ``max_disp`` (pixels) overrides a checkpoint's own range (the weights do
+    not depend on it for per-shift models; where they do, the mismatch is a UsageError); for
+    a model built from scratch, ``None`` means ``default_max_disp``.
     """
     device = torch.device(device)
+    if not isinstance(spec, str):
+        name = type(spec).__name__
+        return _from_network(name, spec, "python", name, max_disp, default_max_disp, device)
     if spec in available_pretrained():
         return _from_checkpoint(spec, pretrained_path(spec), "pretrained", max_disp, device)
     if spec in PRETRAINED:

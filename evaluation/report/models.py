@@ -17,7 +17,7 @@ from dicc.errors import UsageError
 from dicc.hub.checkpoint import available_pretrained
 from dicc.hub.resolve import PRETRAINED, LoadedModel, resolve_model
 
-USER_SOURCES = ("factory", "torchscript", "onnx")
+USER_SOURCES = ("factory", "torchscript", "onnx", "python")
 REFERENCE_MODELS = ("ssd", "sgbm")  # no training data: the anchors of every table
 
 

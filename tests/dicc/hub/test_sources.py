@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from dicc.errors import UsageError
+from dicc.evaluation.runner import evaluate, open_dataset
 from dicc.hub.adapter import StereoAdapter
 from dicc.hub.resolve import resolve_model
 from dicc.hub.sources import parse_factory_spec
@@ -113,3 +114,13 @@ def test_a_wrong_output_shape_is_named():
     adapter = StereoAdapter(lambda left, right: left[:, :, :4, :4], "tiny")
     with pytest.raises(UsageError, match=r"tiny returned a disparity of shape \(1, 3, 4, 4\)"):
         adapter(*_pair())
+
+
+def test_a_network_object_is_a_model_too(rds_file):
+    def five(left, right):
+        return torch.full(left.shape[:1] + left.shape[2:], 5.0)
+
+    loaded = resolve_model(five)
+    assert loaded.source == "python" and loaded.name == "function"
+    result = evaluate(loaded, open_dataset(str(rds_file), "test"), warmup=0)
+    assert result.pooled["all"]["epe"] > 0
