@@ -99,6 +99,7 @@ class BenchCase:
     precisions: tuple[str, ...] = ()
     spec: str = ""  # a --model spec resolved by dicc.hub.resolve ("" for registry cases)
     cpu_only: bool = False  # runs on the CPU whatever --device says (SGBM, ONNX Runtime)
+    learned: bool | None = None  # has learnable weights (None: build the case to find out)
 
 
 @dataclass(frozen=True)
@@ -173,7 +174,8 @@ def parse_case(text: str) -> BenchCase:
             raise UsageError(f"unknown bench case {text!r}: not a preset "
                              f"({', '.join(PRESETS)}), and as a --model: {err}") from None
         return BenchCase(text, loaded.name, spec=text,
-                         cpu_only=bool(getattr(loaded.model, "cpu_only", False)))
+                         cpu_only=bool(getattr(loaded.model, "cpu_only", False)),
+                         learned=count_parameters(loaded.model) > 0)
     name, options = PRESETS[label] if label in PRESETS else (label, {})
     options = {**options, **parse_options(query, text)}
     compile_mode = str(options.pop("compile", ""))
@@ -189,10 +191,9 @@ def parse_case(text: str) -> BenchCase:
 def _learned(case: BenchCase, max_disp: int) -> bool:
     """Whether the case has learnable weights (precision matters), building it to check its
     options before anything runs."""
-    if case.spec:
-        model = resolve_model(case.spec, max_disp=round_max_disp(max_disp)).model
-    else:
-        model = build_model(case.name, max_disp=round_max_disp(max_disp), **case.options)
+    if case.learned is not None:  # a --model spec, resolved once by parse_case
+        return case.learned
+    model = build_model(case.name, max_disp=round_max_disp(max_disp), **case.options)
     return count_parameters(model) > 0
 
 
