@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from dicc.errors import UsageError
+from dicc.models.inputs import check_pair
 from dicc.models.stereo import ModelConfig, StereoModel
 
 SGBM_STEP = 16  # OpenCV searches disparity ranges in multiples of 16 pixels
@@ -99,7 +100,7 @@ class SGBM(StereoModel):
 
     def forward(self, left: Tensor, right: Tensor) -> dict[str, Tensor]:
         """(B, C, H, W) in [0, 1] -> {"disp": (B, H, W)} float32 pixels."""
-        self.prepare(left, right)  # the pair checks every model makes
+        check_pair(left, right, self.min_size, self.config.name)  # the checks every model makes
         pairs = zip(left, right, strict=True)
         disps = [self.match(_grey_u8(lft), _grey_u8(rgt)) for lft, rgt in pairs]
         disp = torch.from_numpy(np.stack(disps)).to(left.device)
