@@ -47,8 +47,8 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
         help="set any config field, e.g. --set lr=3e-4 --set model_options.x=1 (repeatable)")
     add("--resume", metavar="RUN", help="continue the run in folder RUN from its last checkpoint")
-    add("--model", help="model name (dicc, dicc-norefine, dicc-refine, dicc-warp, baseline3d, "
-        "regression)")
+    add("--model", help="model name (dicc, dicc-norefine, dicc-refine, dicc-warp, dicc-lite, "
+        "baseline3d, regression)")
     add("--data", metavar="SPEC", help="training data: rds.h5, kitti2015:/path, ...")
     add("--val-data", metavar="SPEC", help="validation data (default: --data's val split; none)")
     add("--out", metavar="RUN", help="run folder (default runs/train)")

@@ -6,7 +6,12 @@ Registry names and what their Refine Net sees (``refine`` option):
 - ``dicc``: refine with the entropy map (the paper's full model);
 - ``dicc-norefine``: no refine net, ``disp`` is the upsampled soft-argmin;
 - ``dicc-refine``: refine net on the disparity and left image only;
-- ``dicc-warp``: refine net with the right image warped by the coarse disparity.
+- ``dicc-warp``: refine net with the right image warped by the coarse disparity;
+- ``dicc-lite``: ``dicc`` with the ``lite`` Matching Net (the ablation of the network's cost).
+
+``matching_net`` picks the network on the concatenated pair (an architecture: other weights):
+``unet`` (default, dicc.models.unet.UNet) or ``lite`` (dicc.models.lite_unet.LiteUNet, the
+paper's stated per-shift cost); every name takes it, ``dicc-lite`` fixes it.
 
 ``matching_impl`` picks how the Matching Net runs (same weights, same result up to float
 rounding, see dicc.models.matching): ``fast`` (default), ``split`` or ``plain``.
@@ -22,7 +27,7 @@ from torch import Tensor
 from dicc.errors import UsageError
 from dicc.models.features import FeatureNet
 from dicc.models.inputs import normalize
-from dicc.models.matching import MATCHING_IMPLS, MatchingNet
+from dicc.models.matching import MATCHING_IMPLS, MATCHING_NETS, MatchingNet
 from dicc.models.refine import REFINE_INPUTS, RefineNet, warp_right
 from dicc.models.stereo import PerShiftConfig, PerShiftModel, _config_option
 
@@ -31,12 +36,13 @@ REFINE_CHOICES = ("none", *REFINE_INPUTS)
 
 @dataclass(frozen=True)
 class DICCConfig(PerShiftConfig):
-    """``refine``: none | plain | entropy | warp; ``matching_impl``: fast | split | plain
-    (see module docstring)."""
+    """``refine``: none | plain | entropy | warp; ``matching_impl``: fast | split | plain;
+    ``matching_net``: unet | lite (see module docstring)."""
 
     name: str = "dicc"
     refine: str = "entropy"
     matching_impl: str = "fast"
+    matching_net: str = "unet"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -49,6 +55,11 @@ class DICCConfig(PerShiftConfig):
                 f"matching_impl must be one of {', '.join(MATCHING_IMPLS)}, "
                 f"got {self.matching_impl!r}"
             )
+        if self.matching_net not in MATCHING_NETS:
+            raise UsageError(
+                f"matching_net must be one of {', '.join(MATCHING_NETS)}, "
+                f"got {self.matching_net!r}"
+            )
 
 
 class DICC(PerShiftModel):
@@ -60,7 +71,7 @@ class DICC(PerShiftModel):
     def __init__(self, config: DICCConfig) -> None:
         super().__init__(config)
         self.feature = FeatureNet()
-        self.matching = MatchingNet()
+        self.matching = MatchingNet(net=config.matching_net)
         self.refine = None if config.refine == "none" else RefineNet(config.refine)
 
     def features(self, image: Tensor) -> Tensor:

@@ -25,12 +25,14 @@ per-channel affine map and every property holds exactly. Train in ``parallel`` m
 result with the chunk size.
 
 Where to edit the network: the U-Net, dicc.models.unet.UNet (its layers in ``__init__`` and
-:meth:`~dicc.models.unet.UNet.forward_from_first`, the network after its first conv). That is
-the one place: :class:`MatchingNet` only concatenates the pair and runs it, and every
-implementation below runs the same modules, so an edit there (a new layer, another activation,
-changed weights) changes the default path too; tests/dicc/models/test_fast_matching.py keeps
-them equal. The one constraint is that the first layer (``UNet.first_layer``) stays a stride-1
-conv, the only layer that sees the concatenated pair.
+:meth:`~dicc.models.unet.UNet.forward_from_first`, the network after its first conv), or the
+``lite`` variant dicc.models.lite_unet.LiteUNet (``matching_net``, ``MATCHING_NETS``; both are
+dicc.models.unet.PairNet). That is the one place: :class:`MatchingNet` only concatenates the
+pair and runs it, and every implementation below runs the same modules, so an edit there (a
+new layer, another activation, changed weights) changes the default path too;
+tests/dicc/models/test_fast_matching.py and test_lite_matching.py keep them equal. The one
+constraint is that the first layer (``PairNet.first_layer``) stays a stride-1 conv, the only
+layer that sees the concatenated pair.
 
 Three implementations of :meth:`MatchingNet.cost` (``matching_impl`` of DICC), equal up to
 float rounding (summing 32 + 32 input channels instead of 64, folded BN):
@@ -40,8 +42,8 @@ float rounding (summing 32 + 32 input channels instead of 64, folded BN):
 - ``split``: the first conv is linear in the concatenation, so it runs as a left half and a
   right half once per image pair (dicc.models.fast_matching.ShiftedPairConv, borders exact);
   each shift only adds two precomputed maps, then the rest of the U-Net
-  (``UNet.forward_from_first``) runs. That layer is 20% of the net's work per shift (36,864 of
-  187,776 multiply-adds per cell).
+  (``forward_from_first``) runs. That layer is 20% of ``UNet``'s work per shift (36,864 of
+  187,776 multiply-adds per cell), half of ``LiteUNet``'s (dicc.models.flops).
 - ``fast``: ``split`` in channels_last (the layout oneDNN's and cuDNN's convolutions run
   natively) and, in eval mode without weight gradients, on ``UNet.inference_copy()``: BN
   folded into the convs and, on the CPU, each conv + ReLU one oneDNN call. The copy is derived
@@ -64,10 +66,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from dicc.models.fast_matching import ShiftedPairConv
-from dicc.models.unet import UNet
+from dicc.models.lite_unet import LiteUNet
+from dicc.models.unet import PairNet, UNet
 
 MATCHING_MODES = ("parallel", "chunked")
 MATCHING_IMPLS = ("plain", "split", "fast")
+# ``matching_net`` of DICC: the network on the concatenated pair (dicc.models.lite_unet).
+MATCHING_NETS: dict[str, type[PairNet]] = {"unet": UNet, "lite": LiteUNet}
 
 PairCost = Callable[[Tensor, Tensor], Tensor]
 
@@ -164,13 +169,17 @@ def _signature(module: nn.Module) -> tuple:
 class MatchingNet(nn.Module):
     """The 2D Matching Net: (left, shifted right) features (N, 32, h, w) each -> cost (N, h, w).
 
-    A U-Net (see dicc.models.unet) on the 64-channel concatenation of the pair. :meth:`forward`
-    scores one batch of pairs; :meth:`cost` scores every shift, by one of ``MATCHING_IMPLS``.
+    A U-Net on the 64-channel concatenation of the pair, one of ``MATCHING_NETS`` (``unet``:
+    dicc.models.unet.UNet, ``lite``: dicc.models.lite_unet.LiteUNet). :meth:`forward` scores
+    one batch of pairs; :meth:`cost` scores every shift, by one of ``MATCHING_IMPLS``.
     """
 
-    def __init__(self, feature_channels: int = 32) -> None:
+    def __init__(self, feature_channels: int = 32, net: str = "unet") -> None:
         super().__init__()
-        self.unet = UNet(in_channels=2 * feature_channels, dims=2)
+        if net not in MATCHING_NETS:
+            raise ValueError(f"unknown matching net {net!r}: use one of "
+                             f"{', '.join(MATCHING_NETS)}")
+        self.unet = MATCHING_NETS[net](in_channels=2 * feature_channels)
 
     def forward(self, left: Tensor, right_shifted: Tensor) -> Tensor:
         """The network as the paper writes it: the U-Net on concat(left, right_shifted)."""
@@ -218,7 +227,7 @@ class MatchingNet(nn.Module):
         return not (training or wants_weight_grad or torch.compiler.is_exporting())
 
     @torch.compiler.disable  # copying modules is Python bookkeeping, not graph work
-    def _inference_unet(self) -> UNet:
+    def _inference_unet(self) -> PairNet:
         """``self.unet.inference_copy()``, cached until a layer, weight or BN statistic of
         the U-Net changes."""
         signature = _signature(self.unet)

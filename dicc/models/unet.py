@@ -13,6 +13,9 @@ concatenated, then fused. With the paper's widths this is 1.125M parameters in 2
 1.16M). Upsampling goes to the skip's exact size, so any input size works (odd sizes too);
 the models pad to multiples of 16 cells anyway so that every level is aligned.
 
+Both this net and the ``lite`` Matching Net (dicc.models.lite_unet) are a :class:`PairNet`,
+the interface the Matching Net's split and fast paths run (dicc.models.matching).
+
 The 3D variant (Baseline3D) replaces every 3x3 conv by a 3x3x3 conv and bilinear by trilinear
 upsampling over (D, h, w).
 """
@@ -33,7 +36,60 @@ _MODE = {2: "bilinear", 3: "trilinear"}
 _CONV = {2: nn.Conv2d, 3: nn.Conv3d}
 
 
-class UNet(nn.Module):
+class PairNet(nn.Module):
+    """What the Matching Net's paths (dicc.models.matching.MatchingNet.cost) need of a network
+    on the concatenated feature pair: a first stride-1 conv (``level0[0]``, the only layer that
+    sees the pair, so that it can run split), :meth:`forward_from_first` for the rest, and an
+    eval-only :meth:`inference_copy`. Subclasses build ``self.level0`` (conv + BN + ReLU) and
+    implement :meth:`forward_from_first`."""
+
+    level0: nn.Sequential
+
+    @property
+    def first_layer(self) -> nn.Module:
+        """The conv that sees the raw input (the first module of ``level0``; BN and ReLU
+        follow it). It is the only layer that does. The Matching Net's split path runs this
+        conv itself (dicc.models.matching), so it must stay a stride-1 conv."""
+        return self.level0[0]
+
+    def forward_from_first(self, first: Tensor) -> Tensor:
+        """The network after :attr:`first_layer`: its output (N, C0, *spatial) -> cost
+        (N, 1, *spatial). ``forward`` is ``forward_from_first(first_layer(x))``, so an edit
+        here changes every path."""
+        raise NotImplementedError
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.forward_from_first(self.first_layer(x))
+
+    def inference_copy(self, channels_last: bool = True) -> PairNet:
+        """An eval-only copy of this network, which must be in eval mode (BN fixed), without
+        gradients, equal to it up to float rounding: every conv2d + BN block (as built by
+        dicc.models.layers.conv_bn) has the BN folded into the conv, which gains a bias, and
+        conv + ReLU blocks run as one dicc.models.fast_matching.ConvReLU; weights in
+        channels_last. :attr:`first_layer` stays a conv (folded, its ReLU apart), so that it
+        can still be run split."""
+        folded = copy.deepcopy(self).requires_grad_(False)
+        for name, block in list(folded.named_modules()):
+            if not (isinstance(block, nn.Sequential) and len(block) > 1
+                    and isinstance(block[0], nn.Conv2d)
+                    and isinstance(block[1], nn.modules.batchnorm._BatchNorm)):
+                continue
+            block[0] = fuse_conv_bn_eval(block[0], block[1])
+            block[1] = nn.Identity()
+            if name != "level0" and len(block) == 3 and isinstance(block[2], nn.ReLU):
+                block[0], block[2] = ConvReLU(block[0]), nn.Identity()
+        if channels_last:
+            folded = folded.to(memory_format=torch.channels_last)
+        return folded
+
+
+def upsample_to(x: Tensor, like: Tensor, dims: int = 2) -> Tensor:
+    """``x`` (N, C, *spatial) resized (bi/trilinear, align_corners=False) to the spatial size of
+    ``like``: the exact size, so that odd sizes work."""
+    return F.interpolate(x, size=like.shape[2:], mode=_MODE[dims], align_corners=False)
+
+
+class UNet(PairNet):
     """(N, in_channels, *spatial) -> (N, 1, *spatial), ``spatial`` of 2 or 3 sizes."""
 
     def __init__(
@@ -62,18 +118,7 @@ class UNet(nn.Module):
         )
         self.out = _CONV[dims](level0, 1, kernel_size=3, padding=1)
 
-    @property
-    def first_layer(self) -> nn.Module:
-        """The conv that sees the raw input (the first module of ``level0``; BN and ReLU
-        follow it). It is the only layer that does: the skip of level 0 carries its output
-        after BN and ReLU, not the input. The Matching Net's split path runs this conv itself
-        (dicc.models.matching), so it must stay a stride-1 conv."""
-        return self.level0[0]
-
     def forward_from_first(self, first: Tensor) -> Tensor:
-        """The network after :attr:`first_layer`: its output (N, level0, *spatial) -> cost
-        (N, 1, *spatial). ``forward`` is ``forward_from_first(first_layer(x))``, so an edit
-        here changes every path."""
         return self.out(self._decode_levels(self.level0[1:](first))[0])
 
     def decode(self, x: Tensor) -> list[Tensor]:
@@ -89,31 +134,7 @@ class UNet(nn.Module):
         outputs = []
         for i in reversed(range(len(self.down))):
             skip = skips.pop()
-            x = F.interpolate(x, size=skip.shape[2:], mode=_MODE[self.dims], align_corners=False)
+            x = upsample_to(x, skip, self.dims)
             x = self.fuse[i](torch.cat([self.reduce[i](x), skip], dim=1))
             outputs.append(x)
         return outputs[::-1]
-
-    def forward(self, x: Tensor) -> Tensor:
-        return self.forward_from_first(self.first_layer(x))
-
-    def inference_copy(self, channels_last: bool = True) -> UNet:
-        """An eval-only copy of this network, which must be in eval mode (BN fixed), without
-        gradients, equal to it up to float rounding: every conv2d + BN block (as built by
-        dicc.models.layers.conv_bn) has the BN folded into the conv, which gains a bias, and
-        conv + ReLU blocks run as one dicc.models.fast_matching.ConvReLU; weights in
-        channels_last. :attr:`first_layer` stays a conv (folded, its ReLU apart), so that it
-        can still be run split."""
-        folded = copy.deepcopy(self).requires_grad_(False)
-        for name, block in list(folded.named_modules()):
-            if not (isinstance(block, nn.Sequential) and len(block) > 1
-                    and isinstance(block[0], nn.Conv2d)
-                    and isinstance(block[1], nn.modules.batchnorm._BatchNorm)):
-                continue
-            block[0] = fuse_conv_bn_eval(block[0], block[1])
-            block[1] = nn.Identity()
-            if name != "level0" and len(block) == 3 and isinstance(block[2], nn.ReLU):
-                block[0], block[2] = ConvReLU(block[0]), nn.Identity()
-        if channels_last:
-            folded = folded.to(memory_format=torch.channels_last)
-        return folded

@@ -35,5 +35,5 @@ def test_info_usage_errors_exit_2_with_one_line():
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
         "dicc info: error: unknown model 'nosuchnet': choose one of dicc, dicc-norefine, "
-        "dicc-refine, dicc-warp, baseline3d, ssd, regression, sgbm"
+        "dicc-refine, dicc-warp, dicc-lite, baseline3d, ssd, regression, sgbm"
     ]

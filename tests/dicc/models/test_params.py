@@ -13,6 +13,7 @@ PINNED = {
     "dicc-norefine": {"total": 1_555_969, **FEATURE, **MATCHING},
     "dicc-refine": {"total": 1_668_258, **FEATURE, **MATCHING, "refine": 112_289},
     "dicc-warp": {"total": 1_668_690, **FEATURE, **MATCHING, "refine": 112_721},
+    "dicc-lite": {"total": 1_407_330, **FEATURE, "matching": 864_113, "refine": 112_433},
     "baseline3d": {"total": 4_216_065, **FEATURE, "matching": 3_785_281},
     "ssd": {"total": 0},
     "sgbm": {"total": 0},
