@@ -1,0 +1,320 @@
+"""Self-supervised adaptation behind ``dicc adapt``: a model's weights updated on unlabeled
+stereo pairs by the photometric loss of :mod:`dicc.train.photometric` (MADNet's setting).
+
+Two modes, each taking ``steps`` Adam updates at a constant learning rate:
+
+- ``offline``: mini-batches of ``batch_size`` frames drawn at random (seeded) from the
+  frames, several passes over them (default 100 steps);
+- ``online``: the frames in order, one update per frame, as a stream that arrives; after the
+  last frame the stream starts again (default: one pass, a step per frame).
+
+The model stays in eval mode: batch-norm statistics keep their trained values (a single
+frame's statistics would change what the network computes), and the loss is taken on the
+same outputs that prediction gives. Ground truth is never read. Before and after, the mean
+photometric loss over the first ``score_frames`` frames measures what the adaptation did.
+
+SIGINT/SIGTERM stop after the current step and still write the checkpoint (its sidecar says
+how far it got); a second signal aborts without writing. Continuing means passing that
+checkpoint as ``--model`` (Adam's moments start afresh).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shlex
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from dicc.datasets.base import StereoDataset
+from dicc.datasets.pairs import PairsDataset
+from dicc.devices import pick_device
+from dicc.errors import UsageError
+from dicc.evaluation.runner import check_max_disp, check_output, open_dataset
+from dicc.hub import checkpoint
+from dicc.hub.resolve import LoadedModel, resolve_model
+from dicc.models.layers import count_parameters
+from dicc.models.stereo import StereoModel, round_max_disp
+from dicc.train import session
+from dicc.train.data import fingerprint
+from dicc.train.photometric import photometric_loss
+from dicc.train.provenance import portable_path, portable_spec
+from dicc.train.session import TrainingDiverged
+
+__all__ = ["AdaptConfig", "AdaptResult", "TrainingDiverged", "adapt"]
+
+MODES = ("offline", "online")
+OFFLINE_STEPS = 100  # default length of an offline adaptation
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """One ``dicc adapt`` run. Frames come from ``data`` (a dataset spec, its ``split``) or
+    from the pair ``left``/``right`` (image files); ``limit`` 0 takes every frame. ``steps``
+    None: 100 offline, one pass online. ``max_disp`` None: the model's own range (pixels).
+    ``out`` None: measure only, write nothing. ``threads`` 0 leaves torch's count alone."""
+
+    model: str
+    data: str = ""
+    left: str = ""
+    right: str = ""
+    split: str = "test"
+    limit: int = 0
+    mode: str = "offline"
+    steps: int | None = None
+    lr: float = 1e-4  # MADNet's online-adaptation rate
+    batch_size: int = 1
+    smoothness: float = 1e-3  # Monodepth2's weight for the mean-normalised disparity
+    max_disp: int | None = None
+    score_frames: int = 8
+    out: str | None = None
+    device: str = "auto"
+    threads: int = 0
+    seed: int = 0
+    deterministic: bool = False
+    allow_untrained: bool = False
+
+    def validate(self) -> AdaptConfig:
+        """Raise UsageError for the first setting that cannot work; returns self."""
+        if self.mode not in MODES:
+            raise UsageError(f"--mode {self.mode!r}: choose offline or online")
+        if bool(self.left) != bool(self.right):
+            raise UsageError("--left and --right go together: pass both images of the pair")
+        if bool(self.data) == bool(self.left):
+            raise UsageError("pass the frames to adapt on: --data SPEC, or --left L --right R "
+                             "(not both)")
+        for name in ("batch_size", "steps"):
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise UsageError(f"--{name.replace('_', '-')} must be positive, got {value}")
+        for name in ("limit", "score_frames", "threads"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"--{name.replace('_', '-')} must be >= 0 (0: all / default), "
+                                 f"got {getattr(self, name)}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise UsageError(f"--lr must be a positive number, got {self.lr}")
+        if not (self.smoothness >= 0 and math.isfinite(self.smoothness)):
+            raise UsageError(f"--smoothness must be a number >= 0, got {self.smoothness}")
+        if self.mode == "online" and self.batch_size != 1:
+            raise UsageError("--mode online adapts on one frame at a time: drop --batch-size, "
+                             "or use --mode offline")
+        check_max_disp(self.max_disp)
+        return self
+
+
+@dataclass
+class AdaptResult:
+    """How a run ended: ``status`` done or stopped (by a signal), the steps taken, the mean
+    photometric loss over the scored frames before and after, the adapted model (ready to
+    evaluate, e.g. with :func:`dicc.evaluation.runner.evaluate`) and the checkpoint written."""
+
+    loaded: LoadedModel
+    status: str
+    step: int
+    total_steps: int
+    before: float
+    after: float
+    seconds: float
+    out: Path | None = None  # the checkpoint's weights file
+    losses: list[float] = field(default_factory=list)  # the loss of every step
+    signal: int | None = None  # the signal that stopped the run
+
+
+def adapt(cfg: AdaptConfig) -> AdaptResult:
+    """Adapt the model of `cfg` on its frames; write ``cfg.out`` when given."""
+    cfg.validate()
+    device = pick_device(cfg.device)
+    out = _check_out(cfg.out)
+    frames = open_frames(cfg)
+    loaded = resolve_model(cfg.model, cfg.max_disp, device, cfg.allow_untrained,
+                           default_max_disp=round_max_disp(frames.max_disp))
+    check_adaptable(loaded, saving=out is not None)
+    count = min(cfg.limit or len(frames), len(frames))
+    total = cfg.steps or (OFFLINE_STEPS if cfg.mode == "offline" else count)
+    scored = range(min(cfg.score_frames or count, count))
+    with session.machine(cfg, device), session.StopSignals() as signals:
+        torch.manual_seed(cfg.seed)
+        before = score(loaded, frames, scored, cfg.smoothness)
+        print(f"adapting {loaded.spec} ({cfg.mode}, {total} steps, lr {cfg.lr:g}) on "
+              f"{count} frame(s) of {_frames_spec(cfg)} on {device}; photometric loss "
+              f"before {before:.4f}")
+        optimizer = torch.optim.Adam([p for p in loaded.model.parameters() if p.requires_grad],
+                                     lr=cfg.lr)
+        losses, status, start = [], "done", time.perf_counter()
+        for step, indices in enumerate(_schedule(cfg, count, total)):
+            losses.append(update(loaded, optimizer, frames, indices, cfg.smoothness, step))
+            if step + 1 == total or (step + 1) % max(1, total // 10) == 0:
+                window = losses[-max(1, total // 10):]
+                print(f"step {step + 1}/{total}: loss {sum(window) / len(window):.4f}")
+            if signals.signal is not None:
+                status = "stopped"
+                break
+        seconds = time.perf_counter() - start
+        after = score(loaded, frames, scored, cfg.smoothness)
+    result = AdaptResult(loaded, status, len(losses), total, before, after, seconds, out, losses,
+                         signals.signal)
+    if out is not None:
+        save(loaded, cfg, frames, result)
+    return result
+
+
+# ---------------------------------------------------------------------------- inputs
+
+
+def _check_out(out: str | None) -> Path | None:
+    """The weights file of checkpoint `out` (a stem or either file) if it can be written and
+    neither of the checkpoint's files exists yet."""
+    if not out:
+        return None
+    if Path(out).expanduser().is_dir():
+        raise UsageError(f"--out {out} is a folder: name a checkpoint inside it, e.g. "
+                         f"{Path(out) / 'adapted'}")
+    weights, sidecar = checkpoint.checkpoint_files(out)
+    for path in (weights, sidecar):
+        if path.exists():
+            raise UsageError(f"--out {out}: {path} already exists; pass another --out or "
+                             "remove it (a checkpoint is never replaced)")
+    return check_output(weights, "--out")
+
+
+def open_frames(cfg: AdaptConfig) -> StereoDataset:
+    """The frames of `cfg`: the dataset ``data`` (split ``split``), or the pair left/right."""
+    if cfg.left:
+        return PairsDataset([cfg.left, cfg.right], max_disp=cfg.max_disp)
+    return open_dataset(cfg.data, cfg.split, cfg.max_disp)
+
+
+def check_adaptable(loaded: LoadedModel, saving: bool) -> None:
+    """UsageError when `loaded` has no weights to adapt (SGBM, SSD, an ONNX file), or when its
+    adapted weights are to be saved but a dicc checkpoint cannot rebuild it (a user's net)."""
+    if not count_parameters(loaded.model):
+        raise UsageError(f"--model {loaded.spec} has no learnable weights (its disparity is not "
+                         "a differentiable function of any), so nothing can adapt; adapt a "
+                         "network such as dicc-photo or regression-rds")
+    if saving and not isinstance(loaded.model, StereoModel):
+        raise UsageError(f"--model {loaded.spec} is not a dicc model, so a dicc checkpoint cannot "
+                         "rebuild it: drop --out to adapt and measure it without saving")
+
+
+def _schedule(cfg: AdaptConfig, count: int, total: int) -> Iterator[list[int]]:
+    """The frame indices of each of the `total` steps (see the module docstring)."""
+    generator = torch.Generator().manual_seed(cfg.seed)
+    for step in range(total):
+        if cfg.mode == "online":
+            yield [step % count]
+        else:
+            yield torch.randint(count, (cfg.batch_size,), generator=generator).tolist()
+
+
+def _batch(frames: StereoDataset, indices: list[int], device: torch.device
+           ) -> tuple[Tensor, Tensor]:
+    """(left, right), (B, 3, H, W) in [0, 1] on `device`; the frames must share one size."""
+    samples = [frames[i] for i in indices]
+    sizes = {tuple(s["left"].shape) for s in samples}
+    if len(sizes) > 1:
+        raise UsageError(f"frames of different sizes ({', '.join(map(str, sorted(sizes)))}) "
+                         "cannot share a batch: pass --batch-size 1")
+    return tuple(torch.stack([s[k] for s in samples]).to(device) for k in ("left", "right"))
+
+
+# ---------------------------------------------------------------------------- the steps
+
+
+def _disparity(loaded: LoadedModel, left: Tensor, right: Tensor, where: str) -> Tensor:
+    """The model's (B, H, W) disparity in pixels; input mistakes as UsageErrors."""
+    try:
+        return loaded.model(left, right)["disp"]
+    except ValueError as err:  # the models' own input checks, written for users
+        raise UsageError(f"{where}: {err}") from None
+
+
+def update(loaded: LoadedModel, optimizer: torch.optim.Optimizer, frames: StereoDataset,
+           indices: list[int], smoothness: float, step: int) -> float:
+    """One Adam step on the photometric loss of frames `indices`; returns the loss.
+    TrainingDiverged when it is not finite (nothing is written then)."""
+    left, right = _batch(frames, indices, loaded.device)
+    disp = _disparity(loaded, left, right, f"frame {indices[0]}")
+    if not disp.requires_grad:
+        raise UsageError(f"--model {loaded.spec} returns a disparity that does not depend "
+                         "differentiably on its weights, so nothing can adapt")
+    loss, parts = photometric_loss(left, right, disp, smoothness)
+    if not math.isfinite(parts["loss"]):
+        raise TrainingDiverged(f"the photometric loss became {parts['loss']} at step "
+                                       f"{step}: nothing was written; lower --lr")
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return parts["loss"]
+
+
+@torch.no_grad()
+def score(loaded: LoadedModel, frames: StereoDataset, indices: range, smoothness: float) -> float:
+    """Mean photometric loss (with its smoothness term) of the model over frames `indices`."""
+    losses = []
+    for index in indices:
+        left, right = _batch(frames, [index], loaded.device)
+        disp = _disparity(loaded, left, right, f"frame {index}")
+        losses.append(photometric_loss(left, right, disp, smoothness)[1]["loss"])
+    return sum(losses) / len(losses)
+
+
+# ---------------------------------------------------------------------------- the checkpoint
+
+
+def _frames_spec(cfg: AdaptConfig) -> str:
+    """The frames as a portable dataset spec (a pair as ``pairs:LEFT,RIGHT``)."""
+    if cfg.left:
+        return "pairs:" + ",".join(portable_path(p) for p in (cfg.left, cfg.right))
+    return portable_spec(cfg.data)
+
+
+def portable_config(cfg: AdaptConfig) -> dict[str, Any]:
+    """The settings with paths and specs that mean the same on another machine."""
+    values = dataclasses.asdict(cfg)
+    values.update(left=portable_path(cfg.left), right=portable_path(cfg.right),
+                  data=portable_spec(cfg.data), out=portable_path(cfg.out or ""))
+    if Path(cfg.model).expanduser().exists():
+        values["model"] = portable_path(cfg.model)
+    return values
+
+
+def command_line(cfg: AdaptConfig) -> str:
+    """``dicc adapt ...`` that repeats this run: every setting that differs from the
+    defaults, with portable paths."""
+    values, defaults = portable_config(cfg), dataclasses.asdict(AdaptConfig(model=""))
+    words = ["dicc", "adapt"]
+    for name, value in values.items():
+        if value == defaults[name] or (name == "out" and not value):
+            continue
+        flag = "--" + name.replace("_", "-")
+        words += [flag] if value is True else [flag, str(value)]
+    return shlex.join(words)
+
+
+def save(loaded: LoadedModel, cfg: AdaptConfig, frames: StereoDataset,
+         result: AdaptResult) -> None:
+    """Write the adapted weights to ``result.out`` (and its ``.json`` sidecar, which says how
+    they were made)."""
+    origin = loaded.checkpoint or {}
+    dataset = {**fingerprint(cfg.data or "pairs", frames), "spec": _frames_spec(cfg)}
+    adaptation = {
+        "mode": cfg.mode, "status": result.status, "steps": result.step,
+        "photometric_before": result.before, "photometric_after": result.after,
+        "scored_frames": min(cfg.score_frames or len(frames), len(frames)),
+        "from": {"spec": portable_config(cfg)["model"], "id": origin.get("id"),
+                 "command": origin.get("command")},
+    }
+    try:
+        checkpoint.save_checkpoint(
+            loaded.model, result.out, step=result.step, config=portable_config(cfg),
+            dataset=dataset,
+            extra={"command": command_line(cfg), "total_steps": result.total_steps,
+                   "train_minutes": round(result.seconds / 60, 3), "adaptation": adaptation})
+    except ValueError as err:  # non-finite weights
+        raise TrainingDiverged(f"{err}; nothing was written, lower --lr") from None
