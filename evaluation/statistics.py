@@ -24,7 +24,11 @@ import numpy as np
 RESAMPLES = 2000
 SEED = 0
 LEVEL = 0.95
+# The percentile bootstrap of a handful of frames is far too narrow (2 frames: 3 distinct
+# resamples): no verdict below this many.
+MIN_FRAMES = 5
 BETTER, WORSE, SAME = "A better", "B better", "no difference at 95 %"
+FEW = f"too few frames (< {MIN_FRAMES}) for a verdict"
 
 
 @dataclass(frozen=True)
@@ -137,9 +141,11 @@ def compare(a: Sequence[float], b: Sequence[float], pixels: Sequence[float] | No
 
 def verdict(difference: Interval) -> str:
     """Which of A and B has the lower error, from the interval of A - B: a side only when
-    the interval excludes 0 (and there are at least two frames to resample)."""
-    if difference.frames < 2 or not math.isfinite(difference.low):
+    the interval excludes 0, and :data:`FEW` below :data:`MIN_FRAMES` frames."""
+    if not math.isfinite(difference.low):
         return SAME
+    if difference.frames < MIN_FRAMES:
+        return FEW
     if difference.high < 0:
         return BETTER
     if difference.low > 0:
@@ -179,16 +185,19 @@ def mce_interval(errors: np.ndarray, pixels: np.ndarray, reference: np.ndarray,
 
 
 def compare_mce(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],
-                reference: tuple[np.ndarray, np.ndarray], level: float = LEVEL,
+                reference: tuple[np.ndarray, np.ndarray],
+                reference_b: tuple[np.ndarray, np.ndarray] | None = None, level: float = LEVEL,
                 resamples: int = RESAMPLES, seed: int = SEED) -> Comparison:
     """mCE of A minus mCE of B ((errors, pixels) of each, (C, S, N) on the same frames),
-    with the interval from the same frame resamples for both."""
+    with the interval from the same frame resamples for both. ``reference_b``: B's own
+    reference (e.g. the reference under B's corrupted views); default ``reference``."""
     frames = a[0].shape[-1]
     if frames == 0:
         return Comparison(NO_VALUE, SAME)
+    other = reference if reference_b is None else reference_b
     index = resample_indices(frames, resamples, seed)
-    estimate = (mce_replicates(*a, *reference, None) - mce_replicates(*b, *reference, None))
-    replicates = (mce_replicates(*a, *reference, index) - mce_replicates(*b, *reference, index))
+    estimate = (mce_replicates(*a, *reference, None) - mce_replicates(*b, *other, None))
+    replicates = (mce_replicates(*a, *reference, index) - mce_replicates(*b, *other, index))
     replicates = replicates[np.isfinite(replicates)]
     if replicates.size == 0:
         return Comparison(NO_VALUE, SAME)

@@ -9,6 +9,7 @@ import pytest
 
 from dicc.evaluation.statistics import (
     BETTER,
+    FEW,
     SAME,
     WORSE,
     Interval,
@@ -78,7 +79,8 @@ def test_nan_frames_are_left_out_and_one_frame_gives_no_interval():
     assert mean_interval([4.0]).text() == "4.00"
     assert mean_interval([]).text() == "–"
     assert Interval(11.2, 9.8, 12.7, 5).text(1) == "11.2 [9.8, 12.7]"
-    assert compare([1.0], [2.0]).verdict == SAME  # nothing to resample
+    # A handful of frames: an interval but no verdict, however clear it looks.
+    assert compare([1.0, 1.1, 0.9], [5.0, 5.1, 4.9]).verdict == FEW
 
 
 def test_the_mean_corruption_error_is_relative_to_the_reference():
