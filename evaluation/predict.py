@@ -61,6 +61,8 @@ class PredictConfig:
     device: str = "auto"
     check: bool = True
     allow_untrained: bool = False
+    engine: str | None = None  # dicc.hub.engines engine (None: the model as loaded)
+    precision: str | None = None  # the engine's precision (None: fp32)
 
 
 @dataclass(frozen=True)
@@ -291,7 +293,8 @@ def predict(config: PredictConfig) -> Iterator[Prediction]:
         check_outputs(planned)
     else:
         check_output(config.out_dir or DEFAULT_OUT_DIR, "--out-dir", folder=True)
-    loaded = resolve_model(config.model, config.max_disp, device, config.allow_untrained)
+    loaded = resolve_model(config.model, config.max_disp, device, config.allow_untrained,
+                           engine=config.engine, precision=config.precision)
     if config.entropy is not None and not loaded.has_entropy:
         raise UsageError(f"model {loaded.name} computes no cost volume, so no entropy map: "
                          "drop --entropy or use a cost-volume model (dicc, ssd, baseline3d)")

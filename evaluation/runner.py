@@ -66,6 +66,8 @@ class EvalConfig:
     kitti_submission: str | None = None
     figures: str | None = None
     allow_untrained: bool = False
+    engine: str | None = None  # dicc.hub.engines engine (None: the model as loaded)
+    precision: str | None = None  # the engine's precision (None: fp32)
 
     def validate(self) -> EvalConfig:
         if self.limit < 0:
@@ -375,7 +377,8 @@ def run_eval(config: EvalConfig, progress: bool = False) -> EvalResult:
     dataset = open_dataset(config.data, config.split, config.max_disp)
     loaded = resolve_model(
         config.model, config.max_disp, device, config.allow_untrained,
-        default_max_disp=round_max_disp(dataset.max_disp),
+        default_max_disp=round_max_disp(dataset.max_disp), engine=config.engine,
+        precision=config.precision,
     )
     if loaded.max_disp < dataset.max_disp:
         print(

@@ -5,7 +5,8 @@ runs after ``warmup`` runs (CUDA synchronised around each), peak memory (the pro
 high-water mark on the CPU, which is only the measurement's own in a fresh process;
 ``torch.cuda.max_memory_allocated`` on a GPU), parameters, FLOPs (PyTorch's flop counter, on
 one more eager run) and, for cost-volume models, the time and FLOPs of ``matching_cost``
-alone. :func:`measure_peak` times the kernels that bound the matching net, a 3x3 conv
+alone; with an ``engine`` (dicc.hub.engines) the model is run by it instead, called plainly
+as a user calls it. :func:`measure_peak` times the kernels that bound the matching net, a 3x3 conv
 64 -> 48 channels and a square GEMM, for the machine's achievable GFLOP/s.
 """
 
@@ -27,7 +28,9 @@ from torch.utils.flop_counter import FlopCounterMode, conv_flop_count
 
 from dicc import devices
 from dicc.devices import DTYPES, synchronize
+from dicc.evaluation.metrics import compute
 from dicc.hub.checkpoint import read_sidecar, read_weights
+from dicc.hub.engines import compile_engine
 from dicc.hub.resolve import resolve_model
 from dicc.models.layers import count_parameters
 from dicc.models.registry import build_model
@@ -58,6 +61,8 @@ class Task:
     isolated: bool = True
     compile: str = ""  # torch.compile mode, "" for eager
     spec: str = ""  # a --model spec (dicc.hub.resolve) instead of a registry name + options
+    engine: str = ""  # a dicc.hub.engines engine ("": the bench's eager call)
+    accuracy: str = ""  # the .npz of accuracy frames (dicc.bench.run.save_accuracy_frames)
 
 
 def set_threads(threads: int | None) -> None:
@@ -85,6 +90,22 @@ def time_calls(fn: Callable[[], Any], repeats: int, warmup: int, device: torch.d
 def rss_peak_mib() -> float:
     """High-water mark of this process's resident memory, MiB (ru_maxrss is KiB on Linux)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def accuracy(call: Callable[[torch.Tensor, torch.Tensor], dict[str, torch.Tensor]], path: str,
+             max_disp: int) -> dict[str, float]:
+    """Mean EPE (pixels) and bad-3 (percent) of ``call(left, right)`` over the frames of
+    dicc.bench.run.save_accuracy_frames, scored as ``dicc eval`` scores them
+    (dicc.evaluation.metrics)."""
+    scores = []
+    with np.load(path) as data:
+        for left, right, disp, valid in zip(data["left"], data["right"], data["disp"],
+                                            data["valid"], strict=True):
+            pair = [torch.from_numpy(view).float().div(255).expand(1, 3, *view.shape)
+                    .contiguous() for view in (left, right)]
+            pred = call(*pair)["disp"][0].float().cpu().numpy()
+            scores.append(compute(pred, disp, valid, max_disp))
+    return {key: float(np.mean([s[key] for s in scores])) for key in ("epe", "bad_3")}
 
 
 def _mkldnn_conv_flop(x_shape, w_shape, *args, out_shape=None, **kwargs) -> int:
@@ -151,19 +172,34 @@ def measure(task: Task) -> dict[str, Any]:
     left, right = load_pair(task.inputs, device)
     model, params = build(task, device)
     learned = params > 0
-    autocast = devices.autocast(device, task.precision if learned else "fp32")
+    eager = task.engine in ("", "torch")  # the model's own Python code runs (probe, flops)
+    autocast = devices.autocast(device, task.precision if learned and eager else "fp32")
     probe = None
-    if hasattr(model, "matching_cost") and not task.compile:
+    if hasattr(model, "matching_cost") and not task.compile and eager:
         probe = _MatchingProbe(model, device)
         model.matching_cost = probe
     baseline = rss_peak_mib()
-    runner = torch.compile(model, mode=task.compile) if task.compile else model
+    compile_s = None
+    if task.engine:
+        start = time.perf_counter()
+        engine = compile_engine(model, task.engine, task.precision, (task.height, task.width))
+        engine(left, right)
+        compile_s = time.perf_counter() - start
+        if probe:
+            probe.seconds.clear()  # the build's call is not one of the timed ones
+
+        def call(left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+            return engine(left, right)  # as a user calls it: the engine owns its modes
+    else:
+        runner = torch.compile(model, mode=task.compile) if task.compile else model
+
+        def call(left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+            with torch.no_grad(), autocast:
+                return runner(left, right)
 
     def forward() -> dict[str, torch.Tensor]:
-        with torch.no_grad(), autocast:
-            return runner(left, right)
+        return call(left, right)
 
-    compile_s = None
     if task.compile:
         compile_s = time_calls(forward, 1, 0, device)[0]
     seconds = time_calls(forward, task.repeats, task.warmup, device)
@@ -182,7 +218,7 @@ def measure(task: Task) -> dict[str, Any]:
     }
     if probe and probe.seconds:
         row["matching_ms"] = 1e3 * statistics.median(probe.seconds)
-    if learned and task.count_flops:
+    if learned and task.count_flops and eager:
         counter = flop_counter()
         if probe:
             probe.counter = counter
@@ -195,6 +231,8 @@ def measure(task: Task) -> dict[str, Any]:
         out = forward()
     if task.output:
         np.save(task.output, out["disp"][0].float().cpu().numpy())
+    if task.accuracy:
+        row.update(accuracy(call, task.accuracy, task.max_disp))
     return row
 
 

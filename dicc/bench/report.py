@@ -68,6 +68,11 @@ ROW_COLUMNS: list[tuple[str, str, Callable[[dict[str, Any], list], str]]] = [
     ("vs plain", "r", lambda r, _: _fmt(r.get("speedup_vs_reference"), ".2f") + (
         "x" if r.get("speedup_vs_reference") else "")),
     ("max Δdisp px", "r", lambda r, _: _fmt(r.get("max_disp_diff_px"), ".2g")),
+    ("mean Δdisp px", "r", lambda r, _: _fmt(r.get("mean_disp_diff_px"), ".2g")),
+    ("EPE", "r", lambda r, _: _fmt(r.get("epe"), ".3f")),
+    ("bad-3 %", "r", lambda r, _: _fmt(r.get("bad_3"), ".2f")),
+    ("ΔEPE", "r", lambda r, _: _fmt(r.get("delta_epe"), "+.3f")),
+    ("Δbad-3", "r", lambda r, _: _fmt(r.get("delta_bad_3"), "+.2f")),
 ]
 
 

@@ -2,8 +2,10 @@
 
 A *case* is a model with options: a preset label (:data:`PRESETS`) or a registry name,
 optionally followed by ``?option=value&...`` (``dicc?chunk_size=16``, ``dicc?compile=default``,
-``dicc-plain?precision=fp32``; ``compile`` (torch.compile's mode) and ``precision`` (measure
-this case only in these precisions, ``+``-separated) are not model options), or any other
+``dicc-plain?precision=fp32``, ``dicc?engine=openvino&precision=fp32+bf16+int8``; ``compile``
+(torch.compile's mode), ``engine`` (a dicc.hub.engines engine: torch, compile, onnxruntime,
+openvino) and ``precision`` (measure this case only in these precisions, ``+``-separated; an
+engine's own, int8 included) are not model options), or any other
 ``--model`` spec of :func:`dicc.hub.resolve.resolve_model` (a shipped name, a checkpoint,
 ``package.module:factory?k=v``, a TorchScript or ONNX file): ``:`` has the one meaning of the
 factory spec everywhere. A *size* is
@@ -12,14 +14,22 @@ process on the CPU (dicc.bench.measure), so that each peak RSS is that measureme
 a GPU, in this process with CUDA's own peak counter. The inputs are one random-dot
 stereogram per size (rdsgen, seed 0, disparities up to 3/4 of D), shared by all cases. Each
 row is compared with its *plain reference*, the same model with ``matching_impl=plain`` in
-fp32 (same matching mode, eager): speed-up and the largest disparity difference.
+fp32 (same matching mode, eager): speed-up, the largest and the mean disparity difference,
+and with ``accuracy_frames`` N the EPE and bad-3 on N random-dot test frames (rdsgen seed 2,
+:data:`ACCURACY_SIZE`, ground truth outside holes) against the reference's.
+
+``dicc-user`` is the user-facing call: the ``torch`` engine, what
+``dicc.load_pretrained(name, precision=P)`` returns, called as a plain ``model(left, right)``
+(no autocast or no_grad around it); ``engine=...`` rows are timed the same way, each engine's
+build (export, quantization, compilation and the first call) as ``compile_s``.
 
 Row keys (JSON): case, name, options, compile, size, height, width, max_disp, precision,
 device, threads, latency_ms (median), latency_min_ms, fps, peak_mib (RSS high-water or CUDA max
 allocated), baseline_mib (RSS before the first forward: interpreter, torch, model and
 inputs; the table's "fwd MiB" is peak minus baseline), params, gflops (one forward),
-matching_ms, matching_gflops (``matching_cost`` alone), compile_s (first compiled call),
-reference, speedup_vs_reference, max_disp_diff_px, error.
+matching_ms, matching_gflops (``matching_cost`` alone), compile_s (first compiled call, or the
+engine's build), engine, epe, bad_3 (accuracy frames), reference, speedup_vs_reference,
+max_disp_diff_px, mean_disp_diff_px, delta_epe, delta_bad_3 (against the reference), error.
 """
 
 from __future__ import annotations
@@ -46,6 +56,7 @@ from dicc.devices import PRECISIONS, pick_device
 from dicc.errors import UsageError
 from dicc.files import check_target, write_json
 from dicc.hub.checkpoint import read_sidecar
+from dicc.hub.engines import ENGINES, check_engine
 from dicc.hub.resolve import resolve_model
 from dicc.hub.sources import parse_options
 from dicc.models.layers import count_parameters
@@ -61,6 +72,7 @@ PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
     "dicc-split": ("dicc", {"matching_impl": "split", "matching_mode": "chunked"}),
     "dicc-plain": ("dicc", {"matching_impl": "plain", "matching_mode": "chunked"}),
     "dicc-plain-parallel": ("dicc", {"matching_impl": "plain", "matching_mode": "parallel"}),
+    "dicc-user": ("dicc", {"matching_mode": "chunked", "engine": "torch"}),
     "dicc-norefine": ("dicc-norefine", {"matching_mode": "chunked"}),
     "dicc-refine": ("dicc-refine", {"matching_mode": "chunked"}),
     "dicc-warp": ("dicc-warp", {"matching_mode": "chunked"}),
@@ -72,6 +84,7 @@ PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
 DEFAULT_SIZES = ("384x1280:192", "540x960:192", "256x512:64")
 QUICK_SIZES = ("96x192:24",)
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune")
+ACCURACY_SIZE = (96, 192)  # H, W pixels of the accuracy frames
 
 
 @dataclass(frozen=True)
@@ -90,7 +103,8 @@ class BenchSize:
 @dataclass(frozen=True)
 class BenchCase:
     """A model to measure: ``label`` as given, registry (or ``sgbm``) ``name``, its options,
-    the torch.compile mode ("" = eager) and the precisions it is limited to (() = all)."""
+    the torch.compile mode ("" = eager), the precisions it is limited to (() = all) and the
+    dicc.hub.engines engine that runs it ("" = the bench's own eager call)."""
 
     label: str
     name: str
@@ -100,6 +114,7 @@ class BenchCase:
     spec: str = ""  # a --model spec resolved by dicc.hub.resolve ("" for registry cases)
     cpu_only: bool = False  # runs on the CPU whatever --device says (SGBM, ONNX Runtime)
     learned: bool | None = None  # has learnable weights (None: build the case to find out)
+    engine: str = ""
 
 
 @dataclass(frozen=True)
@@ -122,6 +137,7 @@ class BenchConfig:
     markdown: str = ""
     resume: bool = False
     command: str = ""
+    accuracy_frames: int | None = None  # RDS frames scored per row (None: no accuracy)
 
 
 def parse_size(text: str) -> BenchSize:
@@ -181,11 +197,18 @@ def parse_case(text: str) -> BenchCase:
     compile_mode = str(options.pop("compile", ""))
     if compile_mode and compile_mode not in COMPILE_MODES:
         raise UsageError(f"case {text!r}: compile must be one of {', '.join(COMPILE_MODES)}")
+    engine = str(options.pop("engine", ""))
     cpu_only = runs_on(name, "cuda") == "cpu"
-    if compile_mode and cpu_only:
+    if (compile_mode or engine) and cpu_only:
         raise UsageError(f"case {text!r}: {name} is not a torch network, nothing to compile")
+    if compile_mode and engine:
+        raise UsageError(f"case {text!r}: compile and engine are two ways to run it: pick one")
     precisions = tuple(filter(None, str(options.pop("precision", "")).split("+")))
-    return BenchCase(text, name, options, compile_mode, precisions, cpu_only=cpu_only)
+    if engine:
+        for precision in precisions or ENGINES.get(engine, ("fp32",))[:1]:
+            check_engine(engine, precision)
+    return BenchCase(text, name, options, compile_mode, precisions, engine=engine,
+                     cpu_only=cpu_only or engine in ("onnxruntime", "openvino"))
 
 
 def _learned(case: BenchCase, max_disp: int) -> bool:
@@ -224,6 +247,21 @@ def bench_pair(size: BenchSize) -> tuple[np.ndarray, np.ndarray]:
                        min_disp=min(4.0, top / 2), seed=0)
     frame = generate_frame(params, 0)
     return frame["left"], frame["right"]
+
+
+def save_accuracy_frames(size: BenchSize, count: int, path: Path) -> None:
+    """`count` random-dot test frames (rdsgen seed 2, :data:`ACCURACY_SIZE`, disparities up to
+    min(64, 3/4 of D) pixels) with ground truth, for the rows' EPE and bad-3: uint8 ``left``
+    and ``right`` (N, H, W), float32 ``disp`` (N, H, W) pixels, bool ``valid`` (not a hole)."""
+    height, width = ACCURACY_SIZE
+    top = min(64.0, max(1.0, 0.75 * size.max_disp))
+    params = RDSParams(height=height, width=width, max_disp=top, min_disp=min(4.0, top / 2),
+                       seed=2)
+    drawn = [generate_frame(params, index) for index in range(count)]
+    np.savez(path, left=np.stack([f["left"] for f in drawn]),
+             right=np.stack([f["right"] for f in drawn]),
+             disp=np.stack([f["disp_left"] for f in drawn]).astype(np.float32),
+             valid=np.stack([~f["hole_left"].astype(bool) for f in drawn]))
 
 
 def _child(fn: Callable[..., Any], args: tuple, conn: Any) -> None:
@@ -269,8 +307,13 @@ def plan(config: BenchConfig) -> list[tuple[BenchSize, BenchCase, str]]:
         rows = []
         for case in cases:
             precisions = case.precisions or config.precisions
+            if case.engine and not case.precisions:
+                # --precision for every case: an engine runs those of them it can
+                precisions = [p for p in precisions if p in ENGINES[case.engine]] or precisions
             for precision in precisions:
-                if precision not in PRECISIONS:
+                if case.engine:
+                    check_engine(case.engine, precision)
+                elif precision not in PRECISIONS:
                     raise UsageError(f"precision {precision!r} ({case.label}): choose from "
                                      f"{', '.join(PRECISIONS)}")
             if not _learned(case, size.max_disp):
@@ -278,14 +321,15 @@ def plan(config: BenchConfig) -> list[tuple[BenchSize, BenchCase, str]]:
             rows += [(size, case, p) for p in dict.fromkeys(precisions)]
         # A stable sort: references first, the rest in the order asked for.
         rows.sort(key=lambda r: not (r[1].options.get("matching_impl") == "plain"
-                                     and r[2] == "fp32" and not r[1].compile))
+                                     and r[2] == "fp32" and not r[1].compile
+                                     and not r[1].engine))
         tasks += rows
     return tasks
 
 
 def _is_reference(row: dict[str, Any]) -> bool:
     return (row["options"].get("matching_impl") == "plain" and row["precision"] == "fp32"
-            and not row["compile"])
+            and not row["compile"] and not row.get("engine"))
 
 
 def _find_reference(row: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, Any] | None:
@@ -338,15 +382,23 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
         args = (config.device, list(config.precisions), config.threads, config.quick)
         peaks = run_isolated(measure_peak, *args) if isolate else measure_peak(*args)
         document["peaks"] = peaks if isinstance(peaks, list) else [peaks]
+    if config.accuracy_frames is not None and config.accuracy_frames < 1:
+        raise UsageError(f"--accuracy must be at least 1 frame, got {config.accuracy_frames}; "
+                         "omit it to skip the accuracy columns")
     with tempfile.TemporaryDirectory(prefix="dicc-bench-") as folder:
         pairs: dict[BenchSize, str] = {}
+        frames: dict[BenchSize, str] = {}
         for size, case, precision in tasks:
             if size not in pairs:
                 pairs[size] = str(Path(folder) / f"pair-{len(pairs)}.npz")
                 save_pair(*bench_pair(size), Path(pairs[size]))
+                if config.accuracy_frames:
+                    frames[size] = str(Path(folder) / f"frames-{len(frames)}.npz")
+                    save_accuracy_frames(size, config.accuracy_frames, Path(frames[size]))
             index = len(document["rows"])
             row = {"case": case.label, "name": case.name, "options": case.options,
-                   "compile": case.compile, "size": size.label, "height": size.height,
+                   "compile": case.compile, "engine": case.engine, "size": size.label,
+                   "height": size.height,
                    "width": size.width, "max_disp": size.max_disp, "precision": precision,
                    "device": _device(case, config),
                    "threads": config.threads}
@@ -357,7 +409,8 @@ def run_bench(config: BenchConfig, report: Callable[[dict[str, Any]], None] = la
                             size.max_disp, precision, row["device"], config.threads,
                             config.repeats, config.warmup, pairs[size],
                             str(Path(folder) / f"disp-{index}.npy"), config.checkpoint,
-                            config.flops, isolate, case.compile, case.spec)
+                            config.flops, isolate, case.compile, case.spec, case.engine,
+                            frames.get(size, ""))
                 row.update(run_isolated(measure, task) if isolate else measure(task))
                 _compare(row, index, document["rows"], folder)
             document["rows"].append(row)
@@ -395,7 +448,12 @@ def _compare(row: dict[str, Any], index: int, rows: list[dict[str, Any]], folder
     ours = Path(folder) / f"disp-{index}.npy"
     theirs = Path(folder) / f"disp-{rows.index(reference)}.npy"
     if ours.is_file() and theirs.is_file():
-        row["max_disp_diff_px"] = float(np.abs(np.load(ours) - np.load(theirs)).max())
+        difference = np.abs(np.load(ours) - np.load(theirs))
+        row["max_disp_diff_px"] = float(difference.max())
+        row["mean_disp_diff_px"] = float(difference.mean())
+    for key in ("epe", "bad_3"):
+        if row.get(key) is not None and reference.get(key) is not None:
+            row[f"delta_{key}"] = row[key] - reference[key]
 
 
 def _check_device(device: str) -> None:

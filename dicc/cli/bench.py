@@ -8,9 +8,12 @@
     dicc bench --precision fp32 bf16 --models dicc 'dicc-plain?precision=fp32' baseline3d
     dicc bench --device cuda --models dicc-parallel 'dicc-parallel?compile=reduce-overhead'
     dicc bench --models mynet:make dicc-rds sgbm      # a user's network beside the shipped one
+    dicc bench --models dicc-plain dicc dicc-user 'dicc?engine=onnxruntime&precision=fp32+int8' \
+        'dicc?engine=openvino&precision=fp32+bf16+int8' --precision fp32 bf16 --accuracy 4
 
 Cases are presets (--list) or registry names, with ``?option=value&...`` overrides (model
-options, and ``compile=MODE`` / ``precision=fp32+bf16`` for the measurement), or any --model
+options, and ``compile=MODE`` / ``engine=ENGINE`` / ``precision=fp32+bf16`` for the
+measurement; ``dicc-user`` is what ``dicc.load_pretrained(name, precision=P)`` runs), or any --model
 spec of dicc eval (a user's package.module:factory, TorchScript, ONNX); sizes are HxW:D
 (pixels, max disparity in pixels). On the CPU each measurement runs in a fresh process
 so that its peak RSS is its own. Prints the table, the machine's measured conv/GEMM peak and
@@ -50,6 +53,9 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("--json", metavar="FILE", help="write the results as JSON")
     add("--resume", action="store_true", help="keep the rows already in --json, measure the rest")
     add("--markdown", metavar="FILE", help="refresh the marked section of this Markdown file")
+    add("--accuracy", type=int, metavar="N",
+        help="also score each row's EPE and bad-3 on N random-dot test frames (96x192), and "
+        "their change against the plain fp32 reference")
     add("--no-flops", dest="flops", action="store_false", help="skip the FLOP-counting run")
     add("--no-peak", dest="peak", action="store_false", help="skip the conv/GEMM peak")
     add("--in-process", action="store_true",
@@ -70,6 +76,8 @@ def command_line(config) -> str:
         parts.append("--quick")
     if config.checkpoint:
         parts += ["--checkpoint", config.checkpoint]
+    if config.accuracy_frames:
+        parts += ["--accuracy", str(config.accuracy_frames)]
     return shlex.join(parts)
 
 
@@ -94,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads, device=args.device, isolate=False if args.in_process else None,
         flops=args.flops, peak=args.peak, quick=args.quick, checkpoint=args.checkpoint or "",
         json=args.json or "", markdown=args.markdown or "", resume=args.resume,
+        accuracy_frames=args.accuracy,
     )
     config = dataclasses.replace(config, command=command_line(config))
     def progress(row: dict) -> None:

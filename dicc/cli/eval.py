@@ -41,7 +41,21 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
         help="also write disparity, error and entropy pictures per frame into DIR")
     add("--allow-untrained", action="store_true",
         help="accept a learnable model with fresh weights (for smoke tests)")
+    add_engine_options(parser)
     parser.set_defaults(func=run)
+
+
+def add_engine_options(parser: argparse.ArgumentParser) -> None:
+    """``--engine`` and ``--precision`` (dicc.hub.engines), for eval and predict."""
+    parser.add_argument(
+        "--engine", metavar="ENGINE",
+        help="run the model by torch (inference mode, autocast, the fastest measured path), "
+        "compile (torch.compile), onnxruntime or openvino (the engines extra); default: the "
+        "model as loaded")
+    parser.add_argument(
+        "--precision", metavar="P",
+        help="the engine's precision: fp32 (default), bf16 (torch, compile, openvino), "
+        "int8 (onnxruntime, openvino: post-training quantization), fp16 (CUDA)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         model=args.model, data=args.data, split=args.split, max_disp=args.max_disp,
         out=args.out, limit=args.limit, device=args.device, warmup=args.warmup,
         kitti_submission=args.kitti_submission, figures=args.figures,
-        allow_untrained=args.allow_untrained,
+        allow_untrained=args.allow_untrained, engine=args.engine,
+        precision=args.precision,
     )
     result = run_eval(config, progress=True)
     print(f"{result.model['spec']} on {result.dataset['spec']} ({result.dataset['split']}, "

@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dicc.cli.eval import add_engine_options
+
 
 def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     parser = subparsers.add_parser(
@@ -49,6 +51,7 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
         help="skip the rectification and disparity-range checks")
     add("--allow-untrained", action="store_true",
         help="accept a learnable model with fresh weights (for smoke tests)")
+    add_engine_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -62,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         model=args.model or DEFAULT_MODEL,
         max_disp=args.max_disp, out=args.out, pfm=args.pfm, npy=args.npy,
         entropy=args.entropy, out_dir=args.out_dir, limit=args.limit, device=args.device,
-        check=args.check, allow_untrained=args.allow_untrained,
+        check=args.check, allow_untrained=args.allow_untrained, engine=args.engine,
+        precision=args.precision,
     )
     for result in predict(config):
         for warning in result.warnings:

@@ -36,6 +36,7 @@ from torch import nn
 from dicc import __version__
 from dicc.errors import UsageError
 from dicc.files import atomic_write, jsonable, write_json
+from dicc.hub.engines import compile_engine
 from dicc.models.registry import build_model, model_options, spec_of
 
 FORMAT = "dicc-checkpoint/1"
@@ -203,12 +204,20 @@ def resolve(path: str | Path) -> Path:
     return _stem(path)
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> nn.Module:
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
+                    precision: str | None = None) -> nn.Module:
     """Rebuild the model of checkpoint `path` from its metadata alone and load its weights.
 
     `path` is a checkpoint stem, its ``.safetensors`` or ``.json``, or a run folder. The model
     is returned in eval mode on `device`, with the metadata as ``model.checkpoint_info``.
+    `precision` None: the model itself, trainable, as it was saved. A precision (``fp32``,
+    ``bf16``, ``fp16`` on CUDA): the inference model of dicc.hub.engines (``torch`` engine),
+    whose plain ``model(left, right)`` runs the fastest measured path (inference mode, that
+    precision's autocast, chunked matching, folded batch norm, channels_last, split first
+    layer) and returns the same output dict in float32; ``model.precision`` says which.
     """
+    if precision is not None:
+        return compile_engine(load_checkpoint(path, device), "torch", precision)
     info = read_sidecar(path)
     weights, _ = checkpoint_files(resolve(path))
     model = _build(info["model"], info.get("options", {}), weights)
@@ -279,9 +288,11 @@ def pretrained_path(name: str) -> Path:
         return _stem(weights)
 
 
-def load_pretrained(name: str, device: str | torch.device = "cpu") -> nn.Module:
-    """A checkpoint shipped with the package, by name (``dicc-rds``, ``regression-photo``...)."""
-    return load_checkpoint(pretrained_path(name), device)
+def load_pretrained(name: str, device: str | torch.device = "cpu",
+                    precision: str | None = None) -> nn.Module:
+    """A checkpoint shipped with the package, by name (``dicc-rds``, ``regression-photo``...);
+    `precision` as in :func:`load_checkpoint` (``precision="bf16"``: the fastest CPU path)."""
+    return load_checkpoint(pretrained_path(name), device, precision)
 
 
 # ---------------------------------------------------------------------------- fine-tuning

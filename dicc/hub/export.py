@@ -15,7 +15,6 @@ Needs the ``onnx`` extra (onnx, onnxscript; onnxruntime for the check):
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,10 +23,10 @@ from torch import Tensor, nn
 
 from dicc.errors import UsageError
 from dicc.files import atomic_write, check_target
+from dicc.hub.engines import DEFAULT_OPSET, export_graph
 from dicc.hub.resolve import resolve_model
 from dicc.models.stereo import CostVolumeModel
 
-DEFAULT_OPSET = 18  # the dynamo exporter's native opset; onnxruntime >= 1.14 runs it
 # The opsets the exporter writes: its own, and later ones through onnxscript's version
 # converter up to torch.onnx's ONNX_MAX_OPSET (23 in torch 2.13). Below 18 the converter gives
 # up silently and the graph stays at 18, so those are refused rather than mislabelled.
@@ -71,18 +70,6 @@ class ExportResult:
     @property
     def max_diff(self) -> float:
         return max((d["disp"] for _, d in self.checks), default=0.0)
-
-
-class ExportedStereo(nn.Module):
-    """``model(left, right)`` reduced to a tuple of tensors: (disp,) or (disp, entropy)."""
-
-    def __init__(self, model: nn.Module, outputs: tuple[str, ...]) -> None:
-        super().__init__()
-        self.model, self.outputs = model, outputs
-
-    def forward(self, left: Tensor, right: Tensor) -> tuple[Tensor, ...]:
-        out = self.model(left, right)
-        return tuple(out[key] for key in self.outputs)
 
 
 def _validate(config: ExportConfig) -> None:
@@ -132,23 +119,8 @@ def export_onnx(config: ExportConfig) -> ExportResult:
                          "pip install 'dicc-stereo[onnx]'") from None
     _validate(config)
     model, outputs = _prepare(config)
-    wrapper = ExportedStereo(model, outputs).eval()
     example = _example(config.height, config.width)
-    dynamic_shapes = None
-    if config.dynamic:
-        dims = {0: torch.export.Dim("batch", max=64),
-                2: torch.export.Dim("height", min=model.min_size, max=8192),
-                3: torch.export.Dim("width", min=model.min_size, max=8192)}
-        dynamic_shapes = {"left": dims, "right": dims}
-    with torch.no_grad(), warnings.catch_warnings():
-        # Both inputs share their Dims on purpose; the exporter warns that it noticed.
-        warnings.filterwarnings("ignore", message=".*shares the same shape constraints")
-        program = torch.onnx.export(
-            wrapper, example, dynamo=True, opset_version=config.opset,
-            input_names=["left", "right"], output_names=list(outputs),
-            dynamic_shapes=dynamic_shapes, external_data=False, verbose=False,
-        )
-    proto = program.model_proto
+    proto = export_graph(model, outputs, example, config.dynamic, config.opset).model_proto
     written = {entry.domain: entry.version for entry in proto.opset_import}.get("", 0)
     if written != config.opset:
         raise UsageError(f"the exporter wrote opset {written}, not the {config.opset} asked "

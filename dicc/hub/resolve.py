@@ -33,6 +33,7 @@ from dicc.hub.checkpoint import (
     pretrained_path,
     state_mismatch,
 )
+from dicc.hub.engines import check_engine, compile_engine
 from dicc.hub.sources import (
     ONNX_SUFFIX,
     TORCHSCRIPT_SUFFIXES,
@@ -72,6 +73,8 @@ class LoadedModel:
     config: dict[str, Any]
     has_entropy: bool
     checkpoint: dict[str, Any] | None = None  # the checkpoint's sidecar, where there is one
+    engine: str | None = None  # dicc.hub.engines engine running ``model`` (None: the model)
+    precision: str | None = None  # the engine's precision
 
 
 def resolve_model(
@@ -80,8 +83,12 @@ def resolve_model(
     device: torch.device | str = "cpu",
     allow_untrained: bool = False,
     default_max_disp: int = 192,
+    engine: str | None = None,
+    precision: str | None = None,
 ) -> LoadedModel:
-    """Build or load the model that ``spec`` names, in eval mode on ``device``.
+    """Build or load the model that ``spec`` names, in eval mode on ``device``; with an
+    ``engine`` or a ``precision`` (``dicc eval/predict --engine/--precision``), run by
+    :func:`dicc.hub.engines.compile_engine` (engine default ``torch``, precision ``fp32``).
 
     ``spec`` is one of the texts of the module docstring, or a network object itself (a
     ``torch.nn.Module`` or any callable ``net(left, right)``), which is put behind the
@@ -89,7 +96,19 @@ def resolve_model(
     not depend on it for per-shift models; where they do, the mismatch is a UsageError); for
     a model built from scratch, ``None`` means ``default_max_disp``.
     """
-    device = torch.device(device)
+    if engine is None and precision is None:
+        return _resolve(spec, max_disp, torch.device(device), allow_untrained, default_max_disp)
+    engine, precision = engine or "torch", precision or "fp32"
+    check_engine(engine, precision)  # before the minutes a model can take to load
+    loaded = _resolve(spec, max_disp, torch.device(device), allow_untrained, default_max_disp)
+    loaded.model = compile_engine(loaded.model, engine, precision)
+    loaded.engine, loaded.precision = engine, precision
+    return loaded
+
+
+def _resolve(spec: Any, max_disp: int | None, device: torch.device, allow_untrained: bool,
+             default_max_disp: int) -> LoadedModel:
+    """:func:`resolve_model` before any engine."""
     if not isinstance(spec, str):
         name = type(spec).__name__
         return _from_network(name, spec, "python", name, max_disp, default_max_disp, device)

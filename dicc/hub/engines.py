@@ -1,0 +1,318 @@
+"""Inference engines: one stereo model run by PyTorch, torch.compile, ONNX Runtime or OpenVINO,
+each behind the model's own call, ``engine(left, right) -> dict``.
+
+:func:`compile_engine` is the one entry (``dicc predict/eval --engine``, ``dicc bench
+'dicc?engine=...'``, ``dicc.load_pretrained(name, precision=...)``):
+
+- ``torch`` (fp32, bf16, fp16 on CUDA): the model in eval mode, called under
+  ``torch.inference_mode`` and the precision's autocast, with the options of the fastest
+  measured path (docs/benchmarks.md): chunked matching and the ``fast`` Matching Net (split
+  first layer, batch norm folded into the convs, channels_last; dicc.models.matching). This is
+  what a user's plain ``model(left, right)`` runs, and ``dicc bench``'s ``dicc-user`` row.
+- ``compile``: the same, through ``torch.compile`` (inductor); the first call of each input
+  size compiles (tens of seconds on a CPU).
+- ``onnxruntime`` (fp32; int8 by ONNX Runtime's static post-training quantization of the
+  convolutions, calibrated on a few random-dot stereograms) and ``openvino`` (fp32; bf16 by its
+  inference-precision hint; int8 by NNCF's post-training quantization on the same frames): the
+  model exported to ONNX (:func:`export_graph`, the graph of ``dicc export``) and run on the
+  CPU. Needs the ``engines`` extra: ``pip install 'dicc-stereo[engines]'``.
+
+Every engine returns the model's output dict (same keys, float32 tensors on the input's
+device) and answers the model's attributes (``config``, ``max_disp``, ``num_candidates``,
+``features``, ...) from the torch model it was made from; ``engine.engine`` and
+``engine.precision`` (and its repr) say how it runs.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import tempfile
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from dicc.devices import autocast
+from dicc.errors import UsageError
+from rdsgen import RDSParams, generate_frame
+
+# engine -> the precisions it runs, the first its default
+ENGINES: dict[str, tuple[str, ...]] = {
+    "torch": ("fp32", "bf16", "fp16"),
+    "compile": ("fp32", "bf16", "fp16"),
+    "onnxruntime": ("fp32", "int8"),
+    "openvino": ("fp32", "bf16", "int8"),
+}
+INSTALL = "pip install 'dicc-stereo[engines]'"
+DEFAULT_OPSET = 18  # the dynamo exporter's native opset; onnxruntime >= 1.14 runs it
+CALIBRATION_FRAMES = 4
+
+
+def check_engine(engine: str, precision: str) -> None:
+    """A one-line UsageError for an unknown engine, a precision it does not run, or a package
+    it needs that is not installed (naming the fix); nothing otherwise."""
+    if engine not in ENGINES:
+        raise UsageError(f"unknown engine {engine!r}: choose from {', '.join(ENGINES)}")
+    if precision not in ENGINES[engine]:
+        raise UsageError(f"engine {engine} runs {', '.join(ENGINES[engine])}, not "
+                         f"{precision!r}: pick one of those")
+    for package in _packages(engine, precision):
+        if importlib.util.find_spec(package) is None:
+            raise UsageError(f"engine {engine} needs the Python package {package}, which is "
+                             f"not installed: {INSTALL}")
+
+
+def _packages(engine: str, precision: str) -> tuple[str, ...]:
+    """The optional packages `engine` needs in `precision`."""
+    if engine == "onnxruntime":
+        return ("onnx", "onnxscript", "onnxruntime")
+    if engine == "openvino":
+        return ("onnx", "onnxscript", "openvino") + (("nncf",) if precision == "int8" else ())
+    return ()
+
+
+def _optional(package: str) -> ModuleType:
+    """Import an optional engine package (the ``engines`` extra) when an engine is made, so
+    that importing dicc never pays for OpenVINO or NNCF; one place for all of them."""
+    try:
+        return importlib.import_module(package)
+    except ImportError as err:
+        raise UsageError(f"{package} cannot be imported ({err}): {INSTALL}") from None
+
+
+class Engine(nn.Module):
+    """Base of every engine: ``model`` is the torch model it was made from, whose attributes
+    it answers; subclasses implement ``forward(left, right) -> dict``."""
+
+    def __init__(self, model: nn.Module, engine: str, precision: str) -> None:
+        super().__init__()
+        self.model, self.engine, self.precision = model, engine, precision
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            return getattr(super().__getattr__("model"), name)
+
+    def extra_repr(self) -> str:
+        return f"engine={self.engine}, precision={self.precision}"
+
+
+def _float_outputs(out: dict[str, Tensor], device: torch.device) -> dict[str, Tensor]:
+    """The output dict as float32 on `device` (autocast and graphs may give bf16 or numpy)."""
+    return {key: value.to(device=device, dtype=torch.float32) if value.is_floating_point()
+            else value.to(device) for key, value in out.items()}
+
+
+def fastest_options(model: nn.Module) -> nn.Module:
+    """`model` (changed in place) in eval mode with the options of the fastest measured
+    inference path: chunked matching (memory bounded, and faster than parallel in
+    docs/benchmarks.md) and the ``fast`` Matching Net. Models without them are left as they
+    are."""
+    config = getattr(model, "config", None)
+    if hasattr(config, "matching_mode"):
+        model.matching_mode = "chunked"
+    if hasattr(config, "matching_impl"):
+        model.matching_impl = "fast"
+    return model.eval()
+
+
+class TorchEngine(Engine):
+    """The model under ``torch.inference_mode`` and the precision's autocast: with
+    :func:`fastest_options`, the bench's fastest path as one plain call."""
+
+    def __init__(self, model: nn.Module, precision: str = "fp32", engine: str = "torch") -> None:
+        super().__init__(fastest_options(model), engine, precision)
+        # A plain attribute, not a submodule: state_dict and .to() see the model once.
+        object.__setattr__(self, "runner", model)
+
+    def forward(self, left: Tensor, right: Tensor) -> dict[str, Tensor]:
+        """(B, 3, H, W) pair in [0, 1] -> the model's output dict, float32."""
+        with torch.inference_mode(), autocast(left.device, self.precision):
+            out = self.runner(left, right)
+        return _float_outputs(out, left.device)
+
+
+class CompiledEngine(TorchEngine):
+    """:class:`TorchEngine` through ``torch.compile`` (inductor); compiles on first call."""
+
+    def __init__(self, model: nn.Module, precision: str = "fp32") -> None:
+        super().__init__(model, precision, "compile")
+        object.__setattr__(self, "runner", torch.compile(self.model, backend="inductor"))
+
+
+def calibration_pairs(height: int, width: int, max_disp: int, count: int = CALIBRATION_FRAMES,
+                      seed: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`count` random-dot stereograms (rdsgen, `seed`, disparities up to 3/4 of `max_disp`
+    pixels) as float32 (1, 3, H, W) left and right in [0, 1]: the int8 engines' calibration
+    frames (seed 1: not the bench's measured pair, which is seed 0)."""
+    top = max(1.0, 0.75 * max_disp)
+    params = RDSParams(height=height, width=width, max_disp=top, min_disp=min(4.0, top / 2),
+                       seed=seed)
+    pairs = []
+    for index in range(count):
+        frame = generate_frame(params, index)
+        pairs.append(tuple(np.broadcast_to(frame[key].astype(np.float32) / 255,
+                                           (1, 3, height, width)).copy()
+                           for key in ("left", "right")))
+    return pairs
+
+
+class _Outputs(nn.Module):
+    """``model(left, right)`` reduced to a tuple of tensors, in the order of ``keys``."""
+
+    def __init__(self, model: nn.Module, keys: tuple[str, ...]) -> None:
+        super().__init__()
+        self.model, self.keys = model, keys
+
+    def forward(self, left: Tensor, right: Tensor) -> tuple[Tensor, ...]:
+        out = self.model(left, right)
+        return tuple(out[key] for key in self.keys)
+
+
+def export_graph(model: nn.Module, keys: Sequence[str], example: tuple[Tensor, Tensor],
+                 dynamic: bool = True, opset: int = DEFAULT_OPSET) -> Any:
+    """The ONNX program (``torch.onnx.export``, dynamo) of `model` (float32, eval mode) on the
+    `example` pair, inputs ``left`` and ``right``, outputs `keys` of its dict; with `dynamic`,
+    batch, H and W are free (H, W from the model's ``min_size`` up)."""
+    dynamic_shapes = None
+    if dynamic:
+        low = getattr(model, "min_size", 1)
+        dims = {0: torch.export.Dim("batch", max=64),
+                2: torch.export.Dim("height", min=low, max=8192),
+                3: torch.export.Dim("width", min=low, max=8192)}
+        dynamic_shapes = {"left": dims, "right": dims}
+    with torch.no_grad(), warnings.catch_warnings():
+        # Both inputs share their Dims on purpose; the exporter warns that it noticed.
+        warnings.filterwarnings("ignore", message=".*shares the same shape constraints")
+        return torch.onnx.export(
+            _Outputs(model, tuple(keys)).eval(), example, dynamo=True, opset_version=opset,
+            input_names=["left", "right"], output_names=list(keys),
+            dynamic_shapes=dynamic_shapes, external_data=False, verbose=False,
+        )
+
+
+class GraphEngine(Engine):
+    """An exported graph run by ONNX Runtime or OpenVINO on the CPU: ``run(feed) -> arrays``
+    in the order of ``keys``."""
+
+    cpu_only = True
+
+    def __init__(self, model: nn.Module, engine: str, precision: str, keys: tuple[str, ...],
+                 run: Any) -> None:
+        super().__init__(model, engine, precision)
+        self.keys, self.run = keys, run
+
+    def forward(self, left: Tensor, right: Tensor) -> dict[str, Tensor]:
+        """(B, 3, H, W) pair in [0, 1] -> the model's output dict, float32."""
+        low = getattr(self.model, "min_size", 1)
+        if min(left.shape[-2:]) < low:  # a graph cannot raise: check what the model checks
+            raise ValueError(f"{self.engine} engine needs images of at least {low} px a side, "
+                             f"got {left.shape[-2]}x{left.shape[-1]}: use larger images")
+        feed = {"left": left.detach().float().cpu().numpy(),
+                "right": right.detach().float().cpu().numpy()}
+        values = self.run(feed)
+        out = {key: torch.from_numpy(np.asarray(value)) for key, value in
+               zip(self.keys, values, strict=True)}
+        return _float_outputs(out, left.device)
+
+
+def _onnxruntime(graph: bytes, precision: str, calibration: list, folder: Path) -> Any:
+    """ONNX Runtime's CPU session of `graph` (int8: its convolutions statically quantized,
+    QDQ, per-channel weights, activation ranges from `calibration`) -> run(feed)."""
+    ort = _optional("onnxruntime")
+    if precision == "int8":
+        quantization = _optional("onnxruntime.quantization")
+        source, target = folder / "fp32.onnx", folder / "int8.onnx"
+        source.write_bytes(graph)
+        reader = _Calibration(calibration)
+        quantization.quantize_static(
+            str(source), str(target), reader, quant_format=quantization.QuantFormat.QDQ,
+            per_channel=True, op_types_to_quantize=["Conv"],
+            activation_type=quantization.QuantType.QInt8,
+            weight_type=quantization.QuantType.QInt8)
+        graph = target.read_bytes()
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = torch.get_num_threads()  # as torch's, for a fair comparison
+    session = ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+    return lambda feed: session.run(None, feed)
+
+
+class _Calibration:
+    """ONNX Runtime's CalibrationDataReader over (left, right) pairs."""
+
+    def __init__(self, pairs: list) -> None:
+        self.pairs = iter(pairs)
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        pair = next(self.pairs, None)
+        return None if pair is None else {"left": pair[0], "right": pair[1]}
+
+
+def _openvino(graph: bytes, precision: str, calibration: list, folder: Path) -> Any:
+    """OpenVINO's CPU compiled model of `graph` (fp32 forced: on AMX CPUs OpenVINO's default
+    is bf16; int8: NNCF post-training quantization on `calibration`) -> run(feed)."""
+    ov = _optional("openvino")
+    path = folder / "model.onnx"
+    path.write_bytes(graph)
+    core = ov.Core()
+    network = core.read_model(str(path))
+    if precision == "int8":
+        nncf = _optional("nncf")
+        dataset = nncf.Dataset(calibration, lambda pair: {"left": pair[0], "right": pair[1]})
+        network = nncf.quantize(network, dataset, subset_size=len(calibration))
+    hint = {"bf16": "bf16"}.get(precision, "f32")  # int8 runs its unquantized ops in f32
+    compiled = core.compile_model(network, "CPU", {
+        "INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": torch.get_num_threads()})
+    request = compiled.create_infer_request()
+    outputs = compiled.outputs
+
+    def run(feed: dict[str, np.ndarray]) -> list[np.ndarray]:
+        result = request.infer(feed)
+        return [result[port] for port in outputs]
+
+    return run
+
+
+def compile_engine(model: nn.Module, engine: str = "torch", precision: str = "fp32",
+                   example_shape: tuple[int, int] = (96, 192),
+                   calibration: list | None = None) -> Engine:
+    """`model` (a project stereo model or any torch network with the output dict) run by
+    `engine` in `precision`; ``example_shape`` (H, W pixels) is the export's example and the
+    int8 calibration size, ``calibration`` overrides the calibration pairs (float32
+    (1, 3, H, W) arrays, :func:`calibration_pairs`). ``torch`` and ``compile`` change `model`
+    in place (:func:`fastest_options`); the graph engines export a copy."""
+    check_engine(engine, precision)
+    if engine == "torch":
+        return TorchEngine(model, precision)
+    if engine == "compile":
+        return CompiledEngine(model, precision)
+    if getattr(model, "cpu_only", False) or not any(True for _ in model.parameters()):
+        raise UsageError(f"engine {engine} exports a torch network with weights; "
+                         f"{getattr(model, 'config', type(model).__name__)!s:.60} has none: "
+                         "use --engine torch")
+    for package in _packages(engine, precision):
+        _optional(package)  # a broken install fails here, before the minutes of exporting
+    source = fastest_options(copy.deepcopy(model)).float()
+    if hasattr(source.config, "matching_impl"):
+        # The folded copy of ``fast`` is Python bookkeeping the exporter cannot trace; split
+        # runs the same first-layer trick and the graph runtimes fold batch norm themselves.
+        source.matching_impl = "split"
+    height, width = example_shape
+    generator = torch.Generator().manual_seed(0)
+    example = tuple(torch.rand(1, 3, height, width, generator=generator) for _ in range(2))
+    with torch.no_grad():
+        keys = tuple(source(*example))
+    graph = export_graph(source, keys, example).model_proto.SerializeToString()
+    if calibration is None and precision == "int8":
+        calibration = calibration_pairs(height, width, getattr(source, "max_disp", 48))
+    build = _onnxruntime if engine == "onnxruntime" else _openvino
+    with tempfile.TemporaryDirectory(prefix="dicc-engine-") as folder:
+        run = build(graph, precision, calibration or [], Path(folder))
+    return GraphEngine(model, engine, precision, keys, run)

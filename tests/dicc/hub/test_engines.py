@@ -1,0 +1,205 @@
+"""dicc.hub.engines: the user-facing fast path and the engines, each pinned against the plain
+fp32 path (``matching_impl=plain``, eager, no autocast).
+
+Bounds (disparity, pixels, on a random-dot pair of 48x96 with the shipped dicc-rds):
+fp32 engines within 1e-3 px of the plain path (float rounding: split first layer, folded BN);
+bf16 and int8 within 0.1 px on average and 3 px at worst (bf16 keeps 8 mantissa bits; the
+soft-argmin averages over D' candidates). The engines that export the model to ONNX take
+minutes to export on a loaded 2-core machine, so their DICC tests are slow; the fast tests
+run the same runtime code on a hand-made ONNX graph.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from onnx import TensorProto, helper, numpy_helper
+
+import dicc
+from dicc.devices import autocast
+from dicc.errors import UsageError
+from dicc.hub import engines
+from dicc.hub.engines import (
+    INSTALL,
+    CompiledEngine,
+    GraphEngine,
+    TorchEngine,
+    calibration_pairs,
+    check_engine,
+    compile_engine,
+)
+from dicc.hub.resolve import resolve_model
+
+FP32_MAX = 1e-3
+LOW_MEAN, LOW_MAX = 0.1, 3.0
+HEIGHT, WIDTH = 48, 96
+
+
+@pytest.fixture(scope="module")
+def pair() -> tuple[torch.Tensor, torch.Tensor]:
+    """A random-dot stereogram (rdsgen), (1, 3, 48, 96) left and right in [0, 1]."""
+    left, right = calibration_pairs(HEIGHT, WIDTH, 48, count=1, seed=5)[0]
+    return torch.from_numpy(left), torch.from_numpy(right)
+
+
+@pytest.fixture(scope="module")
+def plain(pair) -> dict[str, torch.Tensor]:
+    """The plain fp32 path of dicc-rds on `pair`: the paper's matching net, eager."""
+    model = dicc.load_pretrained("dicc-rds")
+    model.matching_impl = "plain"
+    with torch.no_grad():
+        return model(*pair)
+
+
+def _differences(out: dict[str, torch.Tensor], plain: dict[str, torch.Tensor]) -> tuple:
+    """(max, mean) |disp difference| in pixels, after checking the output dict contract."""
+    assert set(out) == set(plain)
+    for key, value in out.items():
+        assert value.shape == plain[key].shape and value.dtype == plain[key].dtype, key
+    difference = (out["disp"] - plain["disp"]).abs()
+    return float(difference.max()), float(difference.mean())
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_load_pretrained_with_a_precision_is_the_bench_path_as_a_plain_call(
+        precision, pair, plain):
+    model = dicc.load_pretrained("dicc-rds", precision=precision)
+    assert model.precision == precision and f"precision={precision}" in repr(model)
+    assert model.matching_mode == "chunked" and model.matching_impl == "fast"
+    assert model.max_disp == 66 and model.checkpoint_info["model"] == "dicc"
+    out = model(*pair)  # no no_grad, no autocast: the engine owns them
+    # The bench's own call of the same model: bit for bit what the user gets.
+    bench = dicc.load_pretrained("dicc-rds")
+    bench.matching_mode = "chunked"
+    with torch.no_grad(), autocast(torch.device("cpu"), precision):
+        expected = bench(*pair)
+    assert torch.equal(out["disp"], expected["disp"].float())
+    worst, mean = _differences(out, plain)
+    if precision == "fp32":
+        assert worst < FP32_MAX
+    else:
+        assert mean < LOW_MEAN and worst < LOW_MAX
+
+
+def test_without_a_precision_the_model_is_the_trainable_module_as_before():
+    model = dicc.load_pretrained("dicc-rds")
+    assert type(model).__name__ == "DICC" and not hasattr(model, "precision")
+    assert model.matching_mode == "parallel"  # as saved
+
+
+def test_load_checkpoint_and_resolve_take_a_precision_and_an_engine(pair):
+    stem = dicc.hub.checkpoint.pretrained_path("dicc-rds")
+    model = dicc.load_checkpoint(stem, precision="bf16")
+    assert isinstance(model, TorchEngine) and model.precision == "bf16"
+    loaded = resolve_model("dicc-rds", precision="bf16")
+    assert (loaded.engine, loaded.precision) == ("torch", "bf16")
+    assert loaded.has_entropy and loaded.model.num_candidates == 22
+    assert resolve_model("dicc-rds").engine is None
+    assert resolve_model("sgbm", engine="torch").model(*pair)["disp"].dtype == torch.float32
+
+
+def test_unknown_engines_precisions_and_missing_packages_are_one_line(monkeypatch):
+    with pytest.raises(UsageError, match="unknown engine 'tensorrt': choose from torch"):
+        check_engine("tensorrt", "fp32")
+    with pytest.raises(UsageError, match="engine onnxruntime runs fp32, int8, not 'bf16'"):
+        check_engine("onnxruntime", "bf16")
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "nncf" else real(name, *a))
+    check_engine("openvino", "bf16")  # NNCF only quantizes
+    with pytest.raises(UsageError, match=r"needs the Python package nncf.*" + INSTALL[:12]):
+        check_engine("openvino", "int8")
+    with pytest.raises(UsageError, match="has none: use --engine torch"):
+        compile_engine(dicc.build_model("sgbm"), "onnxruntime")
+
+
+def test_a_broken_engine_install_names_the_fix_before_exporting(monkeypatch):
+    def broken(name, *args):
+        raise ImportError(f"No module named {name!r}", name=name)
+
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    monkeypatch.setattr(engines.importlib, "import_module", broken)
+    monkeypatch.setattr(engines, "export_graph", lambda *a: pytest.fail("exported first"))
+    with pytest.raises(UsageError, match=r"onnx cannot be imported .*dicc-stereo\[engines\]"):
+        compile_engine(model, "onnxruntime")
+
+
+def test_the_compile_engine_is_torch_compile_of_the_fast_path():
+    # The compiled call itself is a slow test (inductor compiles for tens of seconds).
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    engine = compile_engine(model, "compile", "bf16")
+    assert isinstance(engine, CompiledEngine) and engine.precision == "bf16"
+    assert isinstance(engine.runner, torch._dynamo.eval_frame.OptimizedModule)
+    assert engine.runner._orig_mod is model and model.matching_mode == "chunked"
+
+
+def _tiny_graph() -> bytes:
+    """A hand-made ONNX stereo graph: concat(left, right) -> conv 3x3 -> relu -> conv 3x3 ->
+    ``disp`` (B, H, W); batch, H and W dynamic, as export_graph writes them."""
+    rng = np.random.default_rng(0)
+    weights = [numpy_helper.from_array(rng.standard_normal(shape).astype(np.float32) / 4, name)
+               for name, shape in (("w1", (4, 6, 3, 3)), ("b1", (4,)), ("w2", (1, 4, 3, 3)))]
+    weights.append(numpy_helper.from_array(np.array([1], np.int64), "axes"))
+    nodes = [helper.make_node("Concat", ["left", "right"], ["x"], axis=1),
+             helper.make_node("Conv", ["x", "w1", "b1"], ["h"], pads=[1, 1, 1, 1]),
+             helper.make_node("Relu", ["h"], ["r"]),
+             helper.make_node("Conv", ["r", "w2"], ["o"], pads=[1, 1, 1, 1]),
+             helper.make_node("Squeeze", ["o", "axes"], ["disp"])]
+    views = [helper.make_tensor_value_info(name, TensorProto.FLOAT, ["b", 3, "h", "w"])
+             for name in ("left", "right")]
+    disp = helper.make_tensor_value_info("disp", TensorProto.FLOAT, ["b", "h", "w"])
+    graph = helper.make_graph(nodes, "tiny", views, [disp], weights)
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]).SerializeToString()
+
+
+@pytest.mark.parametrize("engine, precision", [
+    ("onnxruntime", "fp32"), ("onnxruntime", "int8"), ("openvino", "fp32"), ("openvino", "bf16"),
+])
+def test_the_graph_runtimes_run_a_graph_in_each_precision(engine, precision):
+    pytest.importorskip(engine)
+    calibration = calibration_pairs(32, 64, 16, count=2)
+    left, right = calibration[0]
+    feed = {"left": left, "right": right}
+    with tempfile.TemporaryDirectory() as folder:
+        expected = engines._onnxruntime(_tiny_graph(), "fp32", [], Path(folder))(feed)[0]
+        build = engines._onnxruntime if engine == "onnxruntime" else engines._openvino
+        got = build(_tiny_graph(), precision, calibration, Path(folder))(feed)[0]
+    difference = np.abs(got - expected)
+    scale = np.abs(expected).mean()
+    if precision == "fp32":
+        assert difference.max() < 1e-4 * max(scale, 1)
+    else:  # bf16 or int8 (8 bits, ranges of two frames): not the same numbers, but near
+        assert 0 < difference.mean() < 0.25 * scale
+
+
+def test_a_graph_engine_gives_the_output_dict_and_checks_the_size():
+    model = dicc.build_model("dicc-norefine", max_disp=12)
+    fake = GraphEngine(model, "onnxruntime", "int8", ("disp", "entropy"),
+                       lambda feed: [feed["left"][:, 0].astype(np.float64), feed["right"][:, 0]])
+    left, right = torch.rand(2, 1, 3, 48, 96).unbind(0)
+    out = fake(left, right)
+    assert set(out) == {"disp", "entropy"} and out["disp"].dtype == torch.float32
+    assert torch.equal(out["disp"], left[:, 0]) and fake.cpu_only and fake.num_candidates == 4
+    with pytest.raises(ValueError, match="at least 48 px"):
+        fake(left[..., :40, :], right[..., :40, :])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine, precision", [
+    ("compile", "fp32"), ("compile", "bf16"), ("onnxruntime", "fp32"), ("onnxruntime", "int8"),
+    ("openvino", "fp32"), ("openvino", "bf16"), ("openvino", "int8"),
+])
+def test_every_engine_of_dicc_rds_stays_near_the_plain_path(engine, precision, pair, plain):
+    if engine != "compile":
+        pytest.importorskip(engine)
+    model = compile_engine(dicc.load_pretrained("dicc-rds"), engine, precision, (HEIGHT, WIDTH))
+    worst, mean = _differences(model(*pair), plain)
+    if precision == "fp32":
+        assert worst < FP32_MAX
+    else:
+        assert mean < LOW_MEAN and worst < LOW_MAX
