@@ -2,11 +2,25 @@
 
 ``generate_frame(RDSParams(...), frame_seed)`` renders one frame; ``rdsgen.io`` writes and
 reads data sets; the ``rdsgen`` command (``rdsgen.cli``) does both from the shell.
+
+The names below are imported on first use: the renderer (``generate_frame``,
+``frame_seed``) compiles its loops with numba and the file schema (``FRAME_KEYS``) needs
+h5py, neither of which ``rdsgen.errors`` (imported by every dicc command) should load.
 """
 
+import importlib
+
 from rdsgen.config import RDSParams
-from rdsgen.frame import FRAME_KEYS, frame_seed, generate_frame
 
 __version__ = "0.1.0"
 
-__all__ = ["FRAME_KEYS", "RDSParams", "__version__", "frame_seed", "generate_frame"]
+_LAZY = {"frame_seed": "rdsgen.frame", "generate_frame": "rdsgen.frame",
+         "FRAME_KEYS": "rdsgen.io"}
+
+__all__ = ["RDSParams", "__version__", *_LAZY]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'rdsgen' has no attribute {name!r}")

@@ -39,8 +39,7 @@ import numpy as np
 from rdsgen.config import RDSParams
 from rdsgen.errors import UsageError
 from rdsgen.files import AtomicOutput
-from rdsgen.frame import FRAME_KEYS
-from rdsgen.io import GROUPS, read_params
+from rdsgen.io import FRAME_KEYS, GROUPS, read_params
 
 LAYOUTS = ("sceneflow", "middlebury", "kitti")
 MANIFEST = "rdsgen-export.json"

@@ -15,8 +15,6 @@ from rdsgen.texture import INTENSITY_MAX, INTENSITY_MIN, make_textures
 # Disparities are rounded to 1/256 px: far below any sub-pixel accuracy that matters, and it
 # halves the compressed size of the disparity maps (zero low mantissa bits).
 DISP_QUANTUM = 1.0 / 256
-FRAME_KEYS = ("left", "right", "disp_left", "disp_right",
-              "occ_left", "occ_right", "hole_left", "hole_right")
 # Second entropy word of the generator that draws a frame's parameters: a stream apart from
 # the frame's own default_rng(frame_seed), which therefore renders exactly as before.
 _DRAW_STREAM = 1
@@ -47,9 +45,9 @@ def draw_params(params: RDSParams, frame_seed: int) -> RDSParams:
 def generate_frame(params: RDSParams, frame_seed: int) -> dict[str, np.ndarray]:
     """Render one random frame, with the parameters draw_params(params, frame_seed).
 
-    Returns FRAME_KEYS -> (H, W) arrays: left, right uint8 (holes exactly 0, textured pixels
-    in 1..255); disp_left, disp_right float32 pixels in [min_disp, max_disp], multiples of
-    DISP_QUANTUM, finite everywhere (at a hole: the surface that the pixel looks at);
+    Returns rdsgen.io.FRAME_KEYS -> (H, W) arrays: left, right uint8 (holes exactly 0,
+    textured pixels in 1..255); disp_left, disp_right float32 pixels in [min_disp, max_disp],
+    multiples of DISP_QUANTUM, finite everywhere (at a hole: the surface that the pixel looks at);
     occ_*, hole_* bool. Left pixel (y, x) with disparity d matches right pixel (y, x - d).
     """
     drawn = draw_params(params, frame_seed)

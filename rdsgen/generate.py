@@ -21,12 +21,20 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from rdsgen.config import RDSParams
 from rdsgen.errors import UsageError
 from rdsgen.frame import draw_params, frame_seed, generate_frame
-from rdsgen.io import DatasetWriter, Encoded, encode_chunks, shard_range
+from rdsgen.io import (
+    DatasetWriter,
+    Encoded,
+    encode_chunks,
+    read_frame_seed,
+    read_params,
+    shard_range,
+)
 
 # A lower bound of the compressed size of a frame (measured: 0.66 B/px for default dots at
 # 512x1024, 2.3 for grey noisy 1-px dots) and of the memory that rendering one takes
@@ -80,6 +88,12 @@ def encoded_frame(params: RDSParams, index: int) -> Encoded:
     drawn = draw_params(params, seed)
     return Encoded(index, seed, encode_chunks(generate_frame(drawn, seed)),
                    {name: getattr(drawn, name) for name, _ in params.vary})
+
+
+def regenerate_frame(path: str | Path, split: str, index: int) -> dict[str, np.ndarray]:
+    """Render frame `index` of group `split` of an rdsgen file again from the file's params
+    and the frame's seed alone."""
+    return generate_frame(read_params(path), read_frame_seed(path, split, index))
 
 
 def _encoded_in_worker(index: int) -> Encoded:

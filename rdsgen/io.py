@@ -22,27 +22,30 @@ import hashlib
 import json
 import os
 import re
-import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
 
 import h5py
 import numpy as np
+from isal import isal_zlib
 
 from rdsgen import __version__
 from rdsgen.config import VARIABLE, RDSParams, Value
 from rdsgen.errors import UsageError
 from rdsgen.files import AtomicOutput
-from rdsgen.frame import FRAME_KEYS, generate_frame
 
 GROUPS = ("train", "test")
+FRAME_KEYS = ("left", "right", "disp_left", "disp_right",
+              "occ_left", "occ_right", "hole_left", "hole_right")
 DTYPES = {"left": np.uint8, "right": np.uint8, "disp_left": np.float32,
           "disp_right": np.float32, "occ_left": np.bool_, "occ_right": np.bool_,
           "hole_left": np.bool_, "hole_right": np.bool_}
 PARAM_DTYPES = {int: np.dtype(np.int64), float: np.dtype(np.float64), str: np.dtype("S16")}
 # Level 1 compresses dots and (quantised) disparities nearly as well as level 6 at a third
-# of the time; compression is the second cost after rendering.
+# of the time; compression is the second cost after rendering. The chunks are deflated by
+# ISA-L (isal), whose level 1 gives zlib level 1's sizes in a quarter of the time (measured:
+# 4.1 against 16.0 ms a frame); any zlib reads them, and HDF5 records the level only as a note.
 GZIP_LEVEL = 1
 
 
@@ -93,7 +96,7 @@ def encode_chunks(frame: dict[str, np.ndarray]) -> dict[str, bytes]:
         a = np.ascontiguousarray(frame[key], dtype=DTYPES[key])
         if a.itemsize > 1:  # HDF5's shuffle: all first bytes, then all second bytes, ...
             a = np.ascontiguousarray(a.view(np.uint8).reshape(-1, a.itemsize).T)
-        chunks[key] = zlib.compress(a.tobytes(), GZIP_LEVEL)
+        chunks[key] = isal_zlib.compress(a.tobytes(), GZIP_LEVEL)
     return chunks
 
 
@@ -319,6 +322,12 @@ def read_frame(path: str | Path, split: str, index: int) -> dict[str, np.ndarray
         return {key: f[split][key][index] for key in FRAME_KEYS}
 
 
+def read_frame_seed(path: str | Path, split: str, index: int) -> int:
+    """The seed that rendered frame `index` of group `split` (see rdsgen.frame.frame_seed)."""
+    with _open_rds(path) as f:
+        return int(f[split]["frame_seed"][index])
+
+
 def read_frame_params(path: str | Path, split: str) -> dict[str, np.ndarray]:
     """The parameters of every frame of group `split`: name -> (N,) array for each
     per-frame parameter (config.VARIABLE), drawn ones from ``frame_params`` and the others
@@ -336,14 +345,6 @@ def read_frame_params(path: str | Path, split: str) -> dict[str, np.ndarray]:
             else:
                 out[name] = np.full(n, getattr(params, name))
         return out
-
-
-def regenerate_frame(path: str | Path, split: str, index: int) -> dict[str, np.ndarray]:
-    """Render frame `index` of group `split` again from the file's params and seed alone."""
-    with _open_rds(path) as f:
-        params = RDSParams.from_json(f.attrs["params"])
-        seed = int(f[split]["frame_seed"][index])
-    return generate_frame(params, seed)
 
 
 def _check_shard(f: h5py.File, path: Path, params: RDSParams, shard: tuple[int, int]) -> None:

@@ -16,8 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rdsgen.files import AtomicOutput
-from rdsgen.frame import FRAME_KEYS
-from rdsgen.io import read_frame_params, read_params
+from rdsgen.io import FRAME_KEYS, read_frame_params, read_params
 
 COLUMNS = ("left", "right", "disp_left", "disp_right", "masks left", "masks right")
 

@@ -13,8 +13,8 @@ subsamples; the disparity is the mean over the subsamples of the pixel's majorit
 (ties go to the nearer one), so depth edges get no blended "flying" disparities; hole when
 fewer than half the subsamples are textured; occluded when at least half are.
 
-Speed: all work is whole-array numpy over a layer's bounding box; the one inverse mapping
-per layer and view runs through a single np.interp call.
+Speed: each per-subsample pass is one compiled loop over a layer's bounding box; the one
+inverse mapping per layer and view runs through a single np.interp call.
 """
 
 from __future__ import annotations
@@ -22,10 +22,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from rdsgen.scene import Layer, Scene
 
 LEFT, RIGHT = 1, -1  # sign of the half-disparity shift: view x = cyclopean x + sign * d/2
+# The per-subsample passes are compiled loops (numba), one pass each where numpy needed a
+# chain of whole-frame temporaries. Their float32 arithmetic is numpy's, operation for
+# operation, so frames stay bit-identical; compiled code is cached on disk after first use.
+_jit = njit(cache=True, nogil=True)
 
 
 @dataclass
@@ -68,68 +73,64 @@ def render_samples(scene: Scene, texture_left: np.ndarray,
                    texture_right: np.ndarray) -> tuple[ViewSamples, ViewSamples]:
     """Z-buffer both views at subsample resolution; see the module docstring."""
     top = _cyclopean_top(scene)
-    top_flat = top.ravel()
-    visible = _visible_texture(scene, top, texture_left).ravel()
     views = []
     for sign, texture in ((LEFT, texture_left), (RIGHT, texture_right)):
-        if texture is not texture_left:
-            visible = _visible_texture(scene, top, texture).ravel()
         layer, xc, disp = _zbuffer(scene, sign)
-        # Flat index of the cyclopean subsample under each view subsample's surface point.
-        at = ((xc - scene.x0) * scene.supersample).astype(np.int32)
-        np.clip(at, 0, top.shape[1] - 1, out=at)
-        at += _row_starts(scene.height, top.shape[1])
-        textured = np.take(top_flat, at) == layer
-        value = np.take(visible, at)
-        value *= textured
+        textured, value = _surface_texture(layer, xc, top, texture, np.float32(scene.x0),
+                                           scene.supersample)
         views.append([layer, xc, disp, textured, value])
     for view, other, sign in ((views[0], views[1], LEFT), (views[1], views[0], RIGHT)):
-        view.append(_occluded(scene, view[0], view[2], other[0], sign))
+        view.append(_occluded(view[0], view[2], other[0], np.float32(-sign * scene.supersample)))
     return ViewSamples(*views[0]), ViewSamples(*views[1])
-
-
-def _row_starts(rows: int, row_length: int) -> np.ndarray:
-    return (np.arange(rows, dtype=np.int32) * row_length)[:, None]
 
 
 def _subsample_weights(s: int) -> np.ndarray:
     return ((np.arange(s) + 0.5) / s).astype(np.float32)
 
 
-def _expand(samples: np.ndarray, s: int) -> np.ndarray:
+@_jit
+def _expand(samples: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Linear interpolation of (R, N+1) values at pixel boundaries to the (R, N*S) subsample
-    centres. Written as a + w (b - a) so that a constant step stays exact in binary floats."""
-    a = samples[:, :-1].astype(np.float32)
-    step = (samples[:, 1:] - samples[:, :-1]).astype(np.float32)
-    return (a[:, :, None] + step[:, :, None] * _subsample_weights(s)).reshape(len(samples), -1)
+    centres at `weights` (S,). Written as a + w (b - a) so that a constant step stays exact
+    in binary floats."""
+    s = weights.size
+    out = np.empty((samples.shape[0], (samples.shape[1] - 1) * s), np.float32)
+    for r in range(samples.shape[0]):
+        for i in range(samples.shape[1] - 1):
+            a = np.float32(samples[r, i])
+            step = np.float32(samples[r, i + 1] - samples[r, i])
+            for j in range(s):
+                out[r, i * s + j] = a + step * weights[j]
+    return out
 
 
 def _cyclopean_top(scene: Scene) -> np.ndarray:
     """(H, Wc*S) int8: index of the nearest layer at each cyclopean subsample."""
-    s = scene.supersample
-    background = scene.layers[0]
-    zbuf = _expand(background.disp, s)
+    weights = _subsample_weights(scene.supersample)
+    zbuf = _expand(scene.layers[0].disp, weights)
     top = np.zeros(zbuf.shape, np.int8)
     for k, layer in enumerate(scene.layers[1:], start=1):
-        region = (slice(layer.y0, layer.y1), slice(layer.j0 * s, layer.j1 * s))
-        d = _expand(layer.disp, s)
-        nearer = d > zbuf[region]
-        nearer &= layer.mask
-        np.copyto(zbuf[region], d, where=nearer)
-        np.copyto(top[region], k, where=nearer)
+        _draw_top(layer.disp, layer.mask, weights, layer.y0, layer.j0 * scene.supersample, k,
+                  zbuf, top)
     return top
 
 
-def _visible_texture(scene: Scene, top: np.ndarray, texture: np.ndarray) -> np.ndarray:
-    """(H, Wc*S) uint8: texture of the nearest layer at each cyclopean subsample."""
-    h, wc = scene.height, scene.cyc_width
-    col = np.arange(top.shape[1], dtype=np.int32) // scene.supersample
-    flat = top.astype(np.int32)
-    flat *= h
-    flat += np.arange(h, dtype=np.int32)[:, None]
-    flat *= wc
-    flat += col
-    return np.take(texture.ravel(), flat)
+@_jit
+def _draw_top(disp: np.ndarray, mask: np.ndarray, weights: np.ndarray, y0: int, c0: int,
+              k: int, zbuf: np.ndarray, top: np.ndarray) -> None:
+    """Layer k (disparity samples (R, N+1), support (R, N*S)) takes the cyclopean subsamples
+    of rows y0.., columns c0.. of zbuf/top where it is nearer."""
+    s = weights.size
+    for r in range(disp.shape[0]):
+        for i in range(disp.shape[1] - 1):
+            a = np.float32(disp[r, i])
+            step = np.float32(disp[r, i + 1] - disp[r, i])
+            for j in range(s):
+                m = i * s + j
+                d = a + step * weights[j]
+                if mask[r, m] and d > zbuf[y0 + r, c0 + m]:
+                    zbuf[y0 + r, c0 + m] = d
+                    top[y0 + r, c0 + m] = k
 
 
 def _invert(scene: Scene, layer: Layer, sign: int) -> tuple[int, int, np.ndarray] | None:
@@ -137,9 +138,9 @@ def _invert(scene: Scene, layer: Layer, sign: int) -> tuple[int, int, np.ndarray
 
     Returns (i0, i1, xc) with xc (y1-y0, i1-i0+1) float64 for view x = i0..i1, or None when
     the layer projects outside the view. The map x -> x + sign*d(x)/2 is increasing (slopes
-    are below 2), so it is inverted by interpolation; all rows go through one np.interp call
-    by offsetting row r by r*BIG. Positions outside a row's projected range are clamped to
-    its end samples, which lie in the layer's empty margin (or outside the view).
+    are below 2), so it is inverted by linear interpolation (interp_rows). Positions outside
+    a row's projected range are clamped to its end samples, which lie in the layer's empty
+    margin (or outside the view).
     """
     xs = scene.x0 + np.arange(layer.j0, layer.j1 + 1, dtype=np.float64)
     p = xs + (0.5 * sign) * layer.disp
@@ -147,13 +148,36 @@ def _invert(scene: Scene, layer: Layer, sign: int) -> tuple[int, int, np.ndarray
     i1 = min(scene.width, int(np.ceil(p.max())))
     if i1 <= i0:
         return None
-    rows = len(p)
-    # A power of two keeps the offsets exact, so fronto-parallel layers invert exactly.
+    # A power of two keeps the row offsets exact, so fronto-parallel layers invert exactly.
     big = float(2 ** int(np.ceil(np.log2(p.max() - p.min() + 4))))
-    offset = np.arange(rows, dtype=np.float64)[:, None] * big
-    q = np.clip(np.arange(i0, i1 + 1, dtype=np.float64)[None, :], p[:, :1], p[:, -1:]) + offset
-    xc = np.interp(q.ravel(), (p + offset).ravel(), np.broadcast_to(xs, p.shape).ravel())
-    return i0, i1, xc.reshape(rows, -1)
+    return i0, i1, interp_rows(p, xs, i0, i1 - i0 + 1, big)
+
+
+@_jit
+def interp_rows(p: np.ndarray, xs: np.ndarray, q0: int, count: int, big: float) -> np.ndarray:
+    """(R, count) float64: for each row r of the increasing samples p (R, N), the value at
+    q0, q0+1, ... (clamped to the row's range) of the piecewise-linear map p[r] -> xs (N,).
+
+    Bit for bit what the one np.interp call over all rows gives when row r is offset by
+    r*big (the way this was first written): the same offsets, search and formula.
+    """
+    rows, n = p.shape
+    out = np.empty((rows, count))
+    for r in range(rows):
+        offset = r * big
+        lo, hi = p[r, 0], p[r, n - 1]
+        j = 0
+        for t in range(count):
+            x = min(max(np.float64(q0 + t), lo), hi) + offset
+            while j < n - 1 and p[r, j + 1] + offset <= x:
+                j += 1
+            if j == n - 1:
+                out[r, t] = xs[n - 1]
+                continue
+            left, right = p[r, j] + offset, p[r, j + 1] + offset
+            slope = (xs[j + 1] - xs[j]) / (right - left)
+            out[r, t] = slope * (x - left) + xs[j]
+    return out
 
 
 def _zbuffer(scene: Scene, sign: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -161,83 +185,146 @@ def _zbuffer(scene: Scene, sign: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     at each subsample of the view with the given sign. The background covers every view
     subsample (the cyclopean plane is padded by max_disp/2)."""
     s, h, w = scene.supersample, scene.height, scene.width
+    weights = _subsample_weights(s)
     layer_id = np.zeros((h, w * s), np.int8)
     q_all = ((np.arange(w * s) + 0.5) / s).astype(np.float32)
+    two_sign = np.float32(2 * sign)
     xc = zbuf = None
     for k, layer in enumerate(scene.layers):
         inv = _invert(scene, layer, sign)
         if inv is None:
             continue
         i0, i1, xb = inv
-        xk = _expand(xb, s)
-        dk = q_all[i0 * s: i1 * s] - xk
-        dk *= 2 * sign
         if k == 0:
             if (i0, i1) != (0, w):
                 raise ValueError("the background layer must cover the whole view")
-            xc, zbuf = xk, dk
+            xc = _expand(xb, weights)
+            zbuf = q_all - xc
+            zbuf *= two_sign
             continue
-        region = (slice(layer.y0, layer.y1), slice(i0 * s, i1 * s))
-        m = xk - (scene.x0 + layer.j0)
-        m *= s
-        cell = m.astype(np.int32)
-        np.clip(cell, 0, layer.mask.shape[1] - 1, out=cell)
-        cell += _row_starts(len(cell), layer.mask.shape[1])
-        nearer = np.take(layer.mask.ravel(), cell)
-        nearer &= dk > zbuf[region]
-        np.copyto(zbuf[region], dk, where=nearer)
-        np.copyto(xc[region], xk, where=nearer)
-        np.copyto(layer_id[region], k, where=nearer)
+        _draw_view(xb, layer.mask, weights, q_all, two_sign, np.float32(scene.x0 + layer.j0),
+                   layer.y0, i0 * s, k, zbuf, xc, layer_id)
     return layer_id, xc, zbuf
 
 
-def _occluded(scene: Scene, layer: np.ndarray, disp: np.ndarray, other_layer: np.ndarray,
-              sign: int) -> np.ndarray:
+@_jit
+def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: np.ndarray, q_all: np.ndarray,
+               two_sign: np.float32, origin: np.float32, y0: int, c0: int, k: int,
+               zbuf: np.ndarray, xc: np.ndarray, layer_id: np.ndarray) -> None:
+    """Layer k, whose cyclopean x at the view's pixel boundaries is xb (R, N+1), takes the
+    view subsamples of rows y0.., columns c0.. where its support (mask, (R, M) cyclopean
+    subsamples from `origin`) covers the point and it is nearer than zbuf."""
+    s = weights.size
+    last = mask.shape[1] - 1
+    scale = np.float32(s)
+    for r in range(xb.shape[0]):
+        y = y0 + r
+        for i in range(xb.shape[1] - 1):
+            a = np.float32(xb[r, i])
+            step = np.float32(xb[r, i + 1] - xb[r, i])
+            for j in range(s):
+                m = c0 + i * s + j
+                x = a + step * weights[j]
+                d = (q_all[m] - x) * two_sign
+                cell = min(max(np.int32((x - origin) * scale), 0), last)
+                if mask[r, cell] and d > zbuf[y, m]:
+                    zbuf[y, m] = d
+                    xc[y, m] = x
+                    layer_id[y, m] = k
+
+
+@_jit
+def _surface_texture(layer: np.ndarray, xc: np.ndarray, top: np.ndarray, texture: np.ndarray,
+                     x0: np.float32, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """(textured bool, value uint8), each (H, W*S): whether the surface point seen at each
+    view subsample (layer, cyclopean x xc) is the nearest one in the cyclopean view (top,
+    (H, Wc*S)), and then its texture ((n_layers, H, Wc) uint8), else 0."""
+    h, n = layer.shape
+    last = top.shape[1] - 1
+    scale = np.float32(s)
+    column = np.arange(top.shape[1]) // s  # a table: an integer division per subsample costs more
+    textured = np.empty((h, n), np.bool_)
+    value = np.zeros((h, n), np.uint8)
+    for y in range(h):
+        for m in range(n):
+            at = min(max(np.int32((xc[y, m] - x0) * scale), 0), last)
+            seen = top[y, at] == layer[y, m]
+            textured[y, m] = seen
+            if seen:
+                value[y, m] = texture[layer[y, m], y, column[at]]
+    return textured, value
+
+
+@_jit
+def _occluded(layer: np.ndarray, disp: np.ndarray, other_layer: np.ndarray,
+              scale: np.float32) -> np.ndarray:
     """(H, W*S) bool: the surface point seen at each subsample is not the one the other view
     sees at its position (hidden there), or its position lies outside the other view.
 
-    The point at view x with disparity d sits at x - sign*d in the other view; a layer's
-    projection is one-to-one, so the same layer there means the same point.
+    The point at view x with disparity d sits at x - sign*d in the other view (scale is
+    -sign*S, in subsamples); a layer's projection is one-to-one, so the same layer there
+    means the same point.
     """
-    n = scene.width * scene.supersample
-    q = np.arange(n, dtype=np.float32) + 0.5
-    pos = disp * (-sign * scene.supersample)
-    pos += q
-    pos = np.floor(pos, out=pos).astype(np.int32)
-    outside = (pos < 0) | (pos >= n)
-    np.clip(pos, 0, n - 1, out=pos)
-    pos += _row_starts(scene.height, n)
-    outside |= np.take(other_layer.ravel(), pos) != layer
-    return outside
-
-
-def _strided(a: np.ndarray, s: int) -> list[np.ndarray]:
-    """The S subsample columns of each pixel as S (H, W) views (faster to add up than a
-    reduction over a length-S axis)."""
-    return [a[:, j::s] for j in range(s)]
+    h, n = layer.shape
+    out = np.empty((h, n), np.bool_)
+    for y in range(h):
+        for m in range(n):
+            pos = np.int32(np.floor(disp[y, m] * scale + (np.float32(m) + np.float32(0.5))))
+            out[y, m] = pos < 0 or pos >= n or other_layer[y, pos] != layer[y, m]
+    return out
 
 
 def to_pixels(view: ViewSamples, scene: Scene) -> ViewPixels:
     """Box-filter one view down to pixels."""
     s = scene.supersample
-    count = sum(t.astype(np.int16) for t in _strided(view.textured, s))
-    hole = 2 * count < s
-    total = sum(v.astype(np.int32) for v in _strided(view.value, s))
-    mean = (total / np.maximum(count, 1)).astype(np.float32)
-    mean[hole] = 0.0
-    occ = 2 * sum(o.astype(np.int16) for o in _strided(view.occluded, s)) >= s
-    return ViewPixels(mean, _majority_disp(view, s), hole, occ)
+    mean, hole, occ, disp, mixed = _box_filter(view.textured, view.value, view.occluded,
+                                               view.layer, view.disp, s)
+    return ViewPixels(mean, _majority_disp(view, s, disp, mixed), hole, occ)
 
 
-def _majority_disp(view: ViewSamples, s: int) -> np.ndarray:
-    """(H, W) float32: mean disparity of each pixel's majority surface (ties: nearer)."""
-    layers = _strided(view.layer, s)
-    out = sum(_strided(view.disp, s)) / np.float32(s)
-    mixed = np.zeros(out.shape, bool)
-    for other in layers[1:]:
-        mixed |= other != layers[0]
+@_jit
+def _box_filter(textured: np.ndarray, value: np.ndarray, occluded: np.ndarray,
+                layer: np.ndarray, disp: np.ndarray, s: int):
+    """Per pixel of (H, W*S) subsamples: mean float32 intensity of the textured subsamples
+    (0 at holes), hole (fewer than half textured), occluded (at least half), the mean
+    disparity of all S subsamples and whether they see more than one layer; each (H, W)."""
+    h, w = textured.shape[0], textured.shape[1] // s
+    mean = np.zeros((h, w), np.float32)
+    hole = np.empty((h, w), np.bool_)
+    occ = np.empty((h, w), np.bool_)
+    disp_mean = np.empty((h, w), np.float32)
+    mixed = np.empty((h, w), np.bool_)
+    for y in range(h):
+        for x in range(w):
+            m = x * s
+            first = layer[y, m]
+            count, total, hidden, d, several = 0, 0, 0, disp[y, m], False
+            for j in range(s):
+                count += textured[y, m + j]
+                total += value[y, m + j]
+                hidden += occluded[y, m + j]
+                several |= layer[y, m + j] != first
+            for j in range(1, s):  # numpy's order: d0 + d1 + ... + d(S-1), in float32
+                d += disp[y, m + j]
+            hole[y, x] = 2 * count < s
+            if not hole[y, x]:
+                mean[y, x] = np.float32(np.float64(total) / np.float64(count))
+            occ[y, x] = 2 * hidden >= s
+            disp_mean[y, x] = d / np.float32(s)
+            mixed[y, x] = several
+    return mean, hole, occ, disp_mean, mixed
+
+
+def _strided(a: np.ndarray, s: int) -> list[np.ndarray]:
+    """The S subsample columns of each pixel as S (H, W) views."""
+    return [a[:, j::s] for j in range(s)]
+
+
+def _majority_disp(view: ViewSamples, s: int, out: np.ndarray, mixed: np.ndarray) -> np.ndarray:
+    """(H, W) float32: mean disparity of each pixel's majority surface (ties: nearer), from
+    `out`, the mean of all subsamples, where `mixed` says a pixel sees several layers."""
     if mixed.any():
-        lm = np.stack([a[mixed] for a in layers], axis=1)  # (M, S)
+        lm = np.stack([a[mixed] for a in _strided(view.layer, s)], axis=1)  # (M, S)
         dm = np.stack([a[mixed] for a in _strided(view.disp, s)], axis=1)
         same = lm[:, :, None] == lm[:, None, :]  # (M, S, S): subsample j shares i's layer
         count = same.sum(axis=2)
@@ -245,4 +332,4 @@ def _majority_disp(view: ViewSamples, s: int) -> np.ndarray:
         # Most subsamples first, then the nearer surface (disparities are far below 1e6).
         best = np.argmax(count * 1e6 + mean, axis=1)
         out[mixed] = mean[np.arange(len(best)), best]
-    return out.astype(np.float32)
+    return out

@@ -14,8 +14,8 @@ from rds_helpers import small_params
 import rdsgen.generate
 from rdsgen import FRAME_KEYS, RDSParams, frame_seed, generate_frame
 from rdsgen.errors import UsageError
-from rdsgen.generate import write_dataset
-from rdsgen.io import check_links, merge_shards, read_frame, read_params, regenerate_frame
+from rdsgen.generate import regenerate_frame, write_dataset
+from rdsgen.io import check_links, merge_shards, read_frame, read_params
 
 PARAMS = small_params(n=7, test_fraction=0.3, seed=5)  # 5 train + 2 test
 

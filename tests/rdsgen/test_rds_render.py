@@ -17,7 +17,7 @@ from rds_helpers import (
 
 from rdsgen import FRAME_KEYS, generate_frame
 from rdsgen.frame import build_scene, render_frame
-from rdsgen.render import LEFT, RIGHT, render_samples
+from rdsgen.render import LEFT, RIGHT, interp_rows, render_samples
 from rdsgen.texture import INTENSITY_MAX, INTENSITY_MIN
 
 FLIP = INTENSITY_MIN + INTENSITY_MAX  # anti-correlated value: FLIP - v
@@ -316,3 +316,25 @@ def test_frames_depend_only_on_params_and_seed():
     for key in FRAME_KEYS:
         np.testing.assert_array_equal(a[key], b[key])
     assert not np.array_equal(a["left"], c["left"])
+
+
+# --- the compiled inverse mapping -------------------------------------------------------
+
+
+@FEW
+@given(seed=st.integers(0, 2**31), rows=st.integers(1, 6), n=st.integers(2, 40),
+       sign=st.sampled_from([LEFT, RIGHT]))
+def test_interp_rows_is_bit_for_bit_one_offset_np_interp_call(seed, rows, n, sign):
+    """The renderer's frames are pinned to those of the np.interp call it replaced: every
+    row offset by r*big and all rows interpolated at once."""
+    rng = np.random.default_rng(seed)
+    xs = -7.0 + np.arange(n, dtype=np.float64)
+    disp = np.cumsum(rng.uniform(-0.9, 0.9, (rows, n)), axis=1) + rng.uniform(0, 30, (rows, 1))
+    p = xs + (0.5 * sign) * disp  # increasing: |slope of d| < 2
+    i0, i1 = int(np.floor(p.min())), int(np.ceil(p.max()))
+    big = float(2 ** int(np.ceil(np.log2(p.max() - p.min() + 4))))
+    offset = np.arange(rows, dtype=np.float64)[:, None] * big
+    q = np.clip(np.arange(i0, i1 + 1, dtype=np.float64)[None, :], p[:, :1], p[:, -1:]) + offset
+    expected = np.interp(q.ravel(), (p + offset).ravel(), np.broadcast_to(xs, p.shape).ravel())
+    got = interp_rows(p, xs, i0, i1 - i0 + 1, big)
+    assert got.tobytes() == expected.reshape(rows, -1).tobytes()

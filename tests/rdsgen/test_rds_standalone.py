@@ -61,3 +61,16 @@ def test_rdsgen_runs_where_dicc_cannot_be_imported(tmp_path):
                             timeout=120)
     assert result.returncode == 0, result.stderr
     assert out.is_file()
+
+
+def test_reading_rdsgen_files_does_not_load_the_renderer():
+    """Every dicc command imports rdsgen.errors, and the loaders rdsgen.io: neither may pay
+    for numba's start-up, which only rendering needs."""
+    code = ("import sys\nimport dicc.errors, rdsgen.io, rdsgen.export\n"
+            "heavy = ('numba', 'rdsgen.render', 'rdsgen.frame')\n"
+            "loaded = sorted(m for m in heavy if m in sys.modules)\n"
+            "assert not loaded, loaded\n"
+            "from rdsgen import generate_frame\nassert 'numba' in sys.modules\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr

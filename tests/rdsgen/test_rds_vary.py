@@ -14,8 +14,8 @@ from rdsgen.cli import build_parser, main, params_from_args
 from rdsgen.config import RDSParams, Spread, make_params
 from rdsgen.errors import UsageError
 from rdsgen.frame import draw_params, generate_frame
-from rdsgen.generate import write_dataset
-from rdsgen.io import merge_shards, read_frame, read_frame_params, read_params, regenerate_frame
+from rdsgen.generate import regenerate_frame, write_dataset
+from rdsgen.io import merge_shards, read_frame, read_frame_params, read_params
 from rdsgen.preview import frame_label, write_preview
 
 TINY = ["--n", "6", "--height", "32", "--width", "64", "--max-disp", "12", "--workers", "1"]
