@@ -10,9 +10,14 @@ STAMP := $(VENV)/.installed-stamp
 
 venv: $(STAMP)
 
+# The corruptions of `dicc robustness` (dicc.evaluation.corruptions) come from
+# imagecorruptions-imaug (Apache-2.0), installed without its declared dependencies: they ask
+# for opencv-python, a second cv2 over opencv-python-headless, and what else it needs (numba,
+# scikit-image, scipy, pillow) is ours. An extra cannot say that, so it is no extra.
 $(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[dev,onnx,engines]'
+	$(PY) -m pip install --quiet --no-deps 'imagecorruptions-imaug==1.1.5'
 	touch $(STAMP)
 
 # The main job end to end on embedded defaults: fresh random-dot stereograms, the shipped

@@ -42,6 +42,11 @@ from dicc.files import check_target, write_json
 from dicc.hub.resolve import LoadedModel, resolve_model
 from dicc.models.stereo import round_max_disp
 
+try:
+    import resource  # POSIX only: the peak resident set where /proc has none
+except ImportError:  # Windows
+    resource = None
+
 FORMAT = "dicc-eval/1"
 REGIONS = ("all", "noc", "fg", "bg")
 
@@ -201,9 +206,7 @@ def _rss(key: str) -> int | None:
 
 
 def _rusage_peak() -> int | None:
-    try:
-        import resource  # POSIX only
-    except ImportError:  # Windows
+    if resource is None:  # Windows
         return None
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return int(peak if sys.platform == "darwin" else peak * 1024)  # bytes on macOS, KiB else
@@ -273,9 +276,12 @@ def evaluate(
     progress: bool = False,
     precision: str = "fp32",
     cancelled: Callable[[], bool] | None = None,
+    perturb: Callable[[LoadedModel, Sample], Sample] | None = None,
 ) -> EvalResult:
     """Score ``loaded`` on the first ``limit`` frames of ``dataset`` (0: all); see the module
-    docstring for regions, aggregates, runtime and memory.
+    docstring for regions, aggregates, runtime and memory. ``perturb`` (an adversarial attack:
+    ``dicc.evaluation.attacks.attack_perturbation``) replaces each scored sample before the
+    model sees it; the warm-up calls and the runtime do not include it.
 
     Training validates through here too, with a model that is already on its device: it
     passes its autocast `precision` and `cancelled`, asked before each frame, which ends the
@@ -297,6 +303,8 @@ def evaluate(
         if cancelled is not None and cancelled():
             raise EvaluationCancelled
         sample = first if index == 0 else dataset[index]
+        if perturb is not None:
+            sample = perturb(loaded, sample)
         outputs, seconds = infer(loaded, sample, precision)
         pred = to_numpy(outputs["disp"][0]).astype(np.float32)
         rows.append(_score(sample, pred, pooled, dataset.max_disp, seconds))

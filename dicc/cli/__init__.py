@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, str] = {
     "report": "dicc.cli.report",
     "bench": "dicc.cli.bench",
     "export": "dicc.cli.export",
+    "robustness": "dicc.cli.robustness",
     "adapt": "dicc.cli.adapt",
 }
 

@@ -126,7 +126,8 @@ class ShiftedPairConv:
 class ConvReLU(nn.Module):
     """``relu(conv(x))`` of a conv with bias. On the CPU one oneDNN call runs the ReLU as the
     conv's post-op (no extra pass over the output), with the weights cast once per dtype
-    (autocast would cast them on every call); elsewhere plain conv then ReLU."""
+    (autocast would cast them on every call); elsewhere, and where the input needs a gradient
+    (the oneDNN call has no backward: an attack on the images), plain conv then ReLU."""
 
     def __init__(self, conv: nn.Conv2d) -> None:
         super().__init__()
@@ -137,7 +138,8 @@ class ConvReLU(nn.Module):
         conv = self.conv
         dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
         if (x.device.type != "cpu" or dtype not in (torch.float32, torch.bfloat16)
-                or not torch.backends.mkldnn.is_available()):
+                or not torch.backends.mkldnn.is_available()
+                or (x.requires_grad and torch.is_grad_enabled())):
             return F.relu(conv(x), inplace=True)
         if torch.compiler.is_compiling():  # the compiler folds the casts itself
             weight = conv.weight.to(dtype)

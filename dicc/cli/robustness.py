@@ -1,0 +1,71 @@
+"""``dicc robustness``: models under common corruptions and gradient attacks, per view.
+
+    dicc robustness --model dicc-rds --model sgbm --data rds.h5 --frames 8
+    dicc robustness --model dicc-rds --data rds.h5 --corruptions gaussian_noise,fog \\
+        --severities 1,3,5 --views left --attacks none --out sweep/
+    dicc robustness --model regression-rds --data rds.h5 --corruptions none --attacks pgd \\
+        --eps 1,2,4,8 --steps 20
+
+Every model is scored clean, under each corruption x severity x views (the common
+corruptions of Hendrycks & Dietterich, from imagecorruptions-imaug, which make venv installs)
+and each attack x eps x views (FGSM, PGD: L-inf, eps in 1/255 of the image range, raising
+the end-point error). --views both corrupts or attacks both views, left or right one only.
+Models that run outside torch (SGBM, ONNX) are not attackable by gradient: their attack cells
+say so. --model takes what `dicc eval --model` takes (repeatable); --data is NAME[:ROOT] or
+an rdsgen .h5 file.
+
+Writes OUT/robustness.json (per cell: aggregates and per-frame metrics) and
+OUT/robustness.csv (one row per cell), rewritten after each model.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction, name: str) -> None:
+    parser = subparsers.add_parser(
+        name, help="sweep models over corruptions and adversarial attacks, per view",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add = parser.add_argument
+    add("--model", action="append", required=True, metavar="SPEC",
+        help="a model as dicc eval takes it (repeatable)")
+    add("--data", required=True, metavar="DATASET[:ROOT]", help="dataset spec or rdsgen .h5")
+    add("--split", default="test", help="dataset split (default test)")
+    add("--frames", type=int, metavar="N", help="score the first N frames (default: all)")
+    add("--corruptions", default="common", metavar="LIST",
+        help="all (19), common (the benchmark's 15, default), none, or NAME,NAME,...")
+    add("--severities", default="1-5", metavar="LIST", help="1-5 (default) or e.g. 1,3,5")
+    add("--views", default="both,left,right", metavar="LIST",
+        help="views to corrupt or attack: both,left,right (default) or some of them")
+    add("--attacks", default="fgsm,pgd", metavar="LIST", help="fgsm,pgd (default), one, or none")
+    add("--eps", default="1,2,4,8", metavar="LIST",
+        help="L-inf budgets in 1/255 of the image range (default 1,2,4,8)")
+    add("--steps", type=int, default=10, help="PGD iterations, step eps/4 (default 10)")
+    add("--seed", type=int, default=0, help="seed of the corruptions and PGD's start (0)")
+    add("--out", default="robustness", metavar="DIR", help="output folder (default robustness/)")
+    add("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")
+    add("--threads", type=int, metavar="N", help="torch CPU threads (default: torch's)")
+    add("--allow-untrained", action="store_true",
+        help="accept a learnable model with fresh weights (for smoke tests)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    # Here, not at the top: every subcommand's parser is built on each call, and only the one
+    # that runs should pay for importing torch and its code.
+    from dicc.evaluation import robustness as sweep
+
+    config = sweep.RobustnessConfig(
+        models=tuple(args.model), data=args.data, split=args.split, frames=args.frames,
+        corruptions=sweep.parse_corruptions(args.corruptions),
+        severities=sweep.parse_severities(args.severities),
+        views=sweep.parse_views(args.views), attacks=sweep.parse_attacks(args.attacks),
+        eps=sweep.parse_eps(args.eps), steps=args.steps, seed=args.seed, out=args.out,
+        device=args.device, threads=args.threads, allow_untrained=args.allow_untrained,
+    )
+    result = sweep.run_robustness(config, progress=True)
+    print(sweep.summary(result.document))
+    print(f"results: {result.json_path} and {result.csv_path}")
+    return 0

@@ -1,0 +1,185 @@
+"""White-box L-inf attacks on a stereo model: FGSM and PGD maximising the end-point error.
+
+The loss is the EPE of the model's ``disp`` against ground truth over the scored pixels
+(:func:`dicc.evaluation.metrics.scored_mask`), the metric the evaluation reports, so that an
+attack raises exactly what is measured. A perturbation of at most ``eps`` (image units: 4/255
+is four grey levels of an 8-bit image) goes on the left view, the right view or both, and the
+attacked images stay in [0, 1].
+
+- FGSM (Goodfellow et al.): one step of ``eps`` along the sign of the gradient.
+- PGD (Madry et al.): a random start in the eps-ball, then ``steps`` signed steps of
+  ``step_size`` (default eps/4), each projected back onto the ball and [0, 1].
+
+The model is run in eval mode (BatchNorm statistics fixed) with gradients on, in fp32: the
+project's models leave their inference-only fast paths when an input needs a gradient.
+A model whose output does not depend on its inputs through autograd (OpenCV's SGBM, an ONNX
+Runtime session, a network that runs under ``torch.no_grad``) is not attackable by gradient.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dicc.datasets.sample import Sample
+from dicc.errors import UsageError
+from dicc.evaluation.corruptions import check_views
+from dicc.evaluation.metrics import scored_mask
+from dicc.hub.resolve import LoadedModel
+
+ATTACKS: tuple[str, ...] = ("fgsm", "pgd")
+
+
+@dataclass(frozen=True)
+class AttackConfig:
+    """One attack. ``method``: ``fgsm`` or ``pgd``; ``eps``: the L-inf budget in image units
+    (0 < eps <= 1, e.g. 8/255); ``steps``: PGD's iterations (FGSM takes one step);
+    ``step_size``: PGD's step in image units (None: eps / 4); ``views``: ``both``, ``left``
+    or ``right``; ``seed``: PGD's random start, drawn per frame from it."""
+
+    method: str
+    eps: float
+    steps: int = 10
+    step_size: float | None = None
+    views: str = "both"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.method not in ATTACKS:
+            raise UsageError(f"unknown attack {self.method!r}; choose one of {', '.join(ATTACKS)}")
+        _check_fraction(self.eps, "eps")
+        if self.step_size is not None:
+            _check_fraction(self.step_size, "step size")
+        for value, what, least in ((self.steps, "steps", 1), (self.seed, "seed", 0)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise UsageError(f"attack {what} must be an integer >= {least}, got {value!r}")
+        check_views(self.views)
+
+    @property
+    def step(self) -> float:
+        """The signed step in image units: eps for FGSM, step_size (eps / 4) for PGD."""
+        if self.method == "fgsm":
+            return self.eps
+        return self.step_size if self.step_size is not None else self.eps / 4
+
+    @property
+    def iterations(self) -> int:
+        return 1 if self.method == "fgsm" else self.steps
+
+
+def _check_fraction(value: float, what: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value <= 1:
+        raise UsageError(f"attack {what} must be in (0, 1] image units (4/255 = {4 / 255:.4f}), "
+                         f"got {value!r}")
+
+
+def is_attackable(loaded: LoadedModel) -> bool:
+    """Whether a gradient attack can run on `loaded`: False for models that run outside torch
+    (``cpu_only``: OpenCV's SGBM, ONNX Runtime). A torch model that hides its gradient (e.g.
+    under ``torch.no_grad``) passes here and is refused by :func:`attack_pair` itself."""
+    return not getattr(loaded.model, "cpu_only", False)
+
+
+def not_attackable(label: str, why: str) -> UsageError:
+    return UsageError(f"model {label} is not attackable by gradient: {why}; leave it out of "
+                      "the attacks (corruptions still apply)")
+
+
+@contextlib.contextmanager
+def _eval_mode(model) -> Iterator[None]:
+    """`model` in eval mode (BatchNorm statistics fixed) with gradients on, as it was after."""
+    training = getattr(model, "training", False)
+    if training:
+        model.eval()
+    try:
+        with torch.enable_grad():
+            yield
+    finally:
+        if training:
+            model.train()
+
+
+def end_point_error(model, left: Tensor, right: Tensor, gt: Tensor, mask: Tensor) -> Tensor:
+    """Mean |disp - gt| (pixels) of ``model(left, right)`` over `mask`; (B, 3, H, W) images,
+    (B, H, W) `gt` and bool `mask`: the scalar the attacks raise."""
+    return (model(left, right)["disp"] - gt).abs()[mask].mean()
+
+
+def attack_pair(model, left: Tensor, right: Tensor, gt: Tensor, valid: Tensor,
+                config: AttackConfig, label: str | None = None) -> tuple[Tensor, Tensor]:
+    """(adv_left, adv_right): the pair (B, C, H, W) in [0, 1] perturbed by `config`'s attack
+    on `model` to raise the EPE against `gt` (B, H, W) pixels over the scored pixels of
+    `valid` (B, H, W) bool; a view that is not attacked comes back as it was. With no scored
+    pixel there is nothing to raise: the pair comes back unchanged. `label` names the model
+    in errors (default: its class name)."""
+    mask = scored_mask(gt, valid)
+    if not bool(mask.any()):
+        return left, right
+    targets = ("left", "right") if config.views == "both" else (config.views,)
+    clean = {"left": left.detach(), "right": right.detach()}
+    generator = torch.Generator(device=left.device).manual_seed(config.seed)
+    adv = dict(clean)
+    for view in targets:
+        if config.method == "pgd":
+            noise = torch.rand(clean[view].shape, generator=generator, device=left.device)
+            adv[view] = _project(clean[view] + (2 * noise - 1) * config.eps, clean[view],
+                                 config.eps)
+    with _eval_mode(model):
+        for _ in range(config.iterations):
+            inputs = {view: adv[view].requires_grad_(view in targets) for view in adv}
+            loss = end_point_error(model, inputs["left"], inputs["right"], gt, mask)
+            if not loss.requires_grad:
+                raise not_attackable(label or type(model).__name__, "its disparity does not "
+                                     "depend on the images through autograd (torch.no_grad or "
+                                     "code outside torch)")
+            grads = torch.autograd.grad(loss, [inputs[view] for view in targets])
+            for view, grad in zip(targets, grads, strict=True):
+                # A NaN in the gradient would spread into the image; it says nothing there.
+                step = config.step * torch.nan_to_num(grad, nan=0.0).sign()
+                adv[view] = _project(adv[view].detach() + step, clean[view], config.eps)
+            adv = {view: tensor.detach() for view, tensor in adv.items()}
+    return adv["left"], adv["right"]
+
+
+def _project(image: Tensor, clean: Tensor, eps: float) -> Tensor:
+    """`image` clipped to the L-inf ball of radius `eps` around `clean`, and to [0, 1]."""
+    return torch.minimum(torch.maximum(image, clean - eps), clean + eps).clamp(0, 1)
+
+
+def attack_perturbation(config: AttackConfig) -> Callable[[LoadedModel, Sample], Sample]:
+    """The ``perturb`` of :func:`dicc.evaluation.runner.evaluate` for `config`: each sample's
+    views attacked on the loaded model (on its device; the sample's tensors stay where they
+    were), ``meta["attack"]`` saying what was applied. PGD's random start of frame ``index``
+    is drawn from (seed, index), so a frame is attacked alike in every run. A model that is
+    not attackable by gradient raises a one-line UsageError."""
+
+    def perturb(loaded: LoadedModel, sample: Sample) -> Sample:
+        if not is_attackable(loaded):
+            raise not_attackable(loaded.spec, "it runs outside torch (cpu_only)")
+        index = int(sample["meta"]["index"])
+        frame_seed = int(np.random.SeedSequence([config.seed, index]).generate_state(1)[0])
+        device = loaded.device
+        pair = [sample[view][None].to(device) for view in ("left", "right")]
+        try:
+            adv_left, adv_right = attack_pair(
+                loaded.model, *pair, sample["disp"][None].to(device),
+                sample["valid"][None].to(device), dataclasses.replace(config, seed=frame_seed),
+                label=loaded.spec)
+        except ValueError as err:  # the models' own input checks, written for users
+            raise UsageError(f"{sample['meta']['path']}: {err}") from None
+        out: Sample = dict(sample)  # type: ignore[assignment]
+        out["left"] = adv_left[0].to(sample["left"].device)
+        out["right"] = adv_right[0].to(sample["right"].device)
+        out["meta"] = {**sample["meta"], "attack": {  # type: ignore[typeddict-unknown-key]
+            "method": config.method, "eps": config.eps, "steps": config.iterations,
+            "step_size": config.step, "views": config.views, "seed": config.seed,
+        }}
+        return out
+
+    return perturb
