@@ -7,8 +7,8 @@ pair, bilinear upsampling each followed by a 3x3 conv that reduces the width, 1.
 and 5.4 GFLOPs per disparity level at 540 x 960 (a 180 x 320 grid). It does not say how skips
 join or what runs at full (1/3) resolution. ``UNet`` keeps a 64-channel level at full
 resolution and concatenates + fuses its skips: 3.2x the paper's work per level, two thirds of
-its per-shift work in the three convs at full resolution (reduce, fuse, out). Here the only full-resolution work per shift is elementwise
-plus one 16 -> 1 conv:
+its per-shift work in the three convs at full resolution (reduce, fuse, out). Here the only
+full-resolution work per shift is elementwise plus two small convs (16 -> 16, 16 -> 1):
 
 - ``level0`` (the first layer, the only one that sees the pair) is one stride-1 3x3 conv
   2C -> 48 + 16 channels with BN + ReLU. Being linear in the pair, it runs split in the
