@@ -31,6 +31,7 @@ from dicc.datasets.sample import Sample
 from dicc.errors import UsageError
 from dicc.evaluation.corruptions import check_views
 from dicc.evaluation.metrics import scored_mask
+from dicc.hub.engines import TorchEngine
 from dicc.hub.resolve import LoadedModel
 
 ATTACKS: tuple[str, ...] = ("fgsm", "pgd")
@@ -86,9 +87,20 @@ def is_attackable(loaded: LoadedModel) -> bool:
     return not getattr(loaded.model, "cpu_only", False)
 
 
-def not_attackable(label: str, why: str) -> UsageError:
-    return UsageError(f"model {label} is not attackable by gradient: {why}; leave it out of "
-                      "the attacks (corruptions still apply)")
+def differentiable_model(loaded: LoadedModel):
+    """The torch model that gradients go through: for the torch engines (``--engine torch``
+    and ``compile``, which run under ``torch.inference_mode``) their own model, in fp32; else
+    ``loaded.model`` itself."""
+    return loaded.model.model if isinstance(loaded.model, TorchEngine) else loaded.model
+
+
+class NotAttackable(UsageError):
+    """The model cannot be attacked by gradient (a sweep marks its attack cells so)."""
+
+
+def not_attackable(label: str, why: str) -> NotAttackable:
+    return NotAttackable(f"model {label} is not attackable by gradient: {why}; leave it out "
+                         "of the attacks (corruptions still apply)")
 
 
 @contextlib.contextmanager
@@ -154,10 +166,11 @@ def _project(image: Tensor, clean: Tensor, eps: float) -> Tensor:
 
 def attack_perturbation(config: AttackConfig) -> Callable[[LoadedModel, Sample], Sample]:
     """The ``perturb`` of :func:`dicc.evaluation.runner.evaluate` for `config`: each sample's
-    views attacked on the loaded model (on its device; the sample's tensors stay where they
-    were), ``meta["attack"]`` saying what was applied. PGD's random start of frame ``index``
-    is drawn from (seed, index), so a frame is attacked alike in every run. A model that is
-    not attackable by gradient raises a one-line UsageError."""
+    views attacked on the loaded model (:func:`differentiable_model`, on its device; the
+    sample's tensors stay where they were), ``meta["attack"]`` saying what was applied.
+    PGD's random start of frame ``index`` is drawn from (seed, index), so a frame is attacked
+    alike in every run. A model that is not attackable by gradient raises a one-line
+    UsageError."""
 
     def perturb(loaded: LoadedModel, sample: Sample) -> Sample:
         if not is_attackable(loaded):
@@ -168,9 +181,11 @@ def attack_perturbation(config: AttackConfig) -> Callable[[LoadedModel, Sample],
         pair = [sample[view][None].to(device) for view in ("left", "right")]
         try:
             adv_left, adv_right = attack_pair(
-                loaded.model, *pair, sample["disp"][None].to(device),
+                differentiable_model(loaded), *pair, sample["disp"][None].to(device),
                 sample["valid"][None].to(device), dataclasses.replace(config, seed=frame_seed),
                 label=loaded.spec)
+        except UsageError:
+            raise  # already says what is wrong (a UsageError is a ValueError too)
         except ValueError as err:  # the models' own input checks, written for users
             raise UsageError(f"{sample['meta']['path']}: {err}") from None
         out: Sample = dict(sample)  # type: ignore[assignment]

@@ -6,8 +6,8 @@ Writes ``OUT/robustness.json`` (format ``dicc-robustness/1``: per cell its aggre
 per-frame metrics, so that statistics over frames can be drawn later) and
 ``OUT/robustness.csv`` (one row per cell, the per-frame mean of each metric over all scored
 pixels), both rewritten after each model, so that an interrupted sweep keeps the models done.
-A model that is not attackable by gradient (SGBM, ONNX Runtime) gets its attack cells with
-status ``not attackable by gradient`` and no metrics.
+A model that is not attackable by gradient (SGBM, ONNX Runtime, a network that hides its
+gradient) gets its attack cells with status ``not attackable by gradient`` and no metrics.
 """
 
 from __future__ import annotations
@@ -25,7 +25,13 @@ from tqdm import tqdm
 from dicc.datasets.base import StereoDataset
 from dicc.devices import pick_device
 from dicc.errors import UsageError
-from dicc.evaluation.attacks import ATTACKS, AttackConfig, attack_perturbation, is_attackable
+from dicc.evaluation.attacks import (
+    ATTACKS,
+    AttackConfig,
+    NotAttackable,
+    attack_perturbation,
+    is_attackable,
+)
 from dicc.evaluation.corruptions import (
     COMMON,
     CORRUPTIONS,
@@ -236,10 +242,12 @@ def run_robustness(config: RobustnessConfig, progress: bool = False) -> Robustne
         bar = tqdm(total=len(todo) * len(models), desc="robustness", unit="cell",
                    disable=None if progress else True)
         for loaded in models:
-            document["models"].append(_describe_model(loaded))
+            done = []
             for cell in todo:
-                document["cells"].append(_run_cell(loaded, dataset, cell, config))
+                done.append(_run_cell(loaded, dataset, cell, config))
                 bar.update()
+            document["models"].append(_describe_model(loaded, done))
+            document["cells"] += done
             _write(document, json_path, csv_path)
         bar.close()
     finally:
@@ -247,9 +255,12 @@ def run_robustness(config: RobustnessConfig, progress: bool = False) -> Robustne
     return RobustnessResult(document, json_path, csv_path)
 
 
-def _describe_model(loaded: LoadedModel) -> dict[str, Any]:
+def _describe_model(loaded: LoadedModel, done: list[dict[str, Any]]) -> dict[str, Any]:
+    """The model's entry of the JSON; `done`: its cells (an attack may have found it not
+    attackable at run time: a network that hides its gradient)."""
+    refused = any(cell["status"] == NOT_ATTACKABLE for cell in done)
     return {"spec": loaded.spec, "name": loaded.name, "source": loaded.source,
-            "max_disp": loaded.max_disp, "attackable": is_attackable(loaded)}
+            "max_disp": loaded.max_disp, "attackable": is_attackable(loaded) and not refused}
 
 
 def _run_cell(loaded: LoadedModel, dataset: StereoDataset, cell: Cell,
@@ -266,7 +277,10 @@ def _run_cell(loaded: LoadedModel, dataset: StereoDataset, cell: Cell,
         attack = AttackConfig(cell.attack, cell.eps / 255, steps=config.steps,
                               views=cell.views, seed=config.seed)
         perturb = attack_perturbation(attack)
-    result = evaluate(loaded, data, config.frames or 0, warmup=0, perturb=perturb)
+    try:
+        result = evaluate(loaded, data, config.frames or 0, warmup=0, perturb=perturb)
+    except NotAttackable as err:  # a torch network that hides its gradient
+        return {**row, "status": NOT_ATTACKABLE, "frames": 0, "reason": str(err)}
     return {**row, "status": "ok", "frames": len(result.per_image),
             "aggregate": {"per_image_mean": result.per_image_mean, "pooled": result.pooled},
             "per_image": [{key: frame[key] for key in ("index", "frame", "pixels", "metrics")}

@@ -170,6 +170,16 @@ def test_evaluate_runs_the_attack_on_each_frame(rds_h5):
                                                               clean.per_image]
 
 
+def test_a_model_behind_the_torch_engine_is_attacked_through_its_own_model(rds_h5):
+    # The engine runs under inference_mode: the gradient comes from the model it wraps.
+    loaded = resolve_model("regression-rds", device="cpu", engine="torch")
+    sample = get_dataset("rds", root=rds_h5, split="test")[0]
+    attacked = attack_perturbation(AttackConfig("fgsm", 4 / 255, views="right"))(loaded, sample)
+    assert torch.equal(attacked["left"], sample["left"])
+    assert (attacked["right"] - sample["right"]).abs().max() == pytest.approx(4 / 255)
+    assert attacked["meta"]["attack"]["views"] == "right"
+
+
 def test_sgbm_is_not_attackable_by_gradient(rds_h5):
     loaded = resolve_model("sgbm", device="cpu")
     assert not is_attackable(loaded)

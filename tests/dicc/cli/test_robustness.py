@@ -94,3 +94,35 @@ def test_a_model_that_fails_later_keeps_the_models_done(tiny, tmp_path, capsys):
     document = json.loads((tmp_path / "out" / "robustness.json").read_text())
     assert [c["model"] for c in document["cells"]] == ["ssd", "ssd"]
     assert document["cells"][1]["corruption"] == "fog"
+
+
+NO_GRAD_NET = """
+import torch
+
+
+class NoGrad(torch.nn.Module):
+    def forward(self, left, right):
+        with torch.no_grad():
+            return (left - right).abs().mean(1) * 12
+
+
+def make():
+    return NoGrad()
+"""
+
+
+def test_a_network_that_hides_its_gradient_gets_not_attackable_cells(tiny, tmp_path, capsys,
+                                                                     monkeypatch):
+    (tmp_path / "nograd_net.py").write_text(NO_GRAD_NET)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    argv = ["robustness", "--model", "nograd_net:make", "--data", str(tiny), "--out",
+            str(tmp_path / "out"), "--corruptions", "none", "--attacks", "fgsm", "--eps", "2",
+            "--views", "left", "--frames", "1", "--device", "cpu"]
+    assert main(argv) == 0
+    assert "nograd_net:make: EPE clean" in capsys.readouterr().out
+    document = json.loads((tmp_path / "out" / "robustness.json").read_text())
+    clean, attack = document["cells"]
+    assert clean["status"] == "ok" and attack["status"] == "not attackable by gradient"
+    assert "does not depend on the images through autograd" in attack["reason"]
+    assert document["models"][0]["attackable"] is False
+
