@@ -1,18 +1,19 @@
 """``dicc adapt``: adapt a model to unlabeled stereo pairs, self-supervised (no ground truth).
 
-    dicc adapt --model regression-rds --data rds.h5 --mode online --out runs/adapted
-    dicc adapt --model dicc-photo --data motorcycle --max-disp 216 --steps 200 --out moto
+    dicc adapt --model regression-photo --data rds.h5 --mode online --out runs/adapted
+    dicc adapt --model dicc-photo --data motorcycle --max-disp 66 --crop 192 384 --out moto
     dicc adapt --model runs/dicc-rds --left im0.png --right im1.png --steps 50 --out mine
 
 The loss is photometric: the right view warped into the left by the predicted disparity,
 0.85 * (1 - SSIM) / 2 + 0.15 * L1 over the pixels whose match lies in view, plus
 --smoothness times an edge-aware smoothness of the disparity. --mode offline takes --steps
-Adam updates on random batches of the frames; --mode online adapts once on each frame in
-order, MADNet's setting (--steps beyond one pass repeats the stream). --model takes the
-specs of dicc eval (a shipped name, a checkpoint or run folder, package.module:factory);
-SGBM and SSD have nothing to adapt. --out writes a checkpoint whose sidecar says how it was
-made; score it with ``dicc eval --model OUT --data ...``. Without --out nothing is written:
-the photometric loss before and after is still printed.
+Adam updates on random batches of the frames (--crop: random windows of them); --mode
+online adapts once on each frame in order, MADNet's setting (--steps beyond one pass
+repeats the stream). --model takes the specs of dicc eval (a shipped name, a checkpoint or
+run folder, package.module:factory); SGBM and SSD have nothing to adapt. --out writes a
+checkpoint whose sidecar says how it was made; score it with
+``dicc eval --model OUT.safetensors --data ...``. Without --out nothing is written: the
+photometric loss before and after is still printed.
 """
 
 from __future__ import annotations
@@ -39,12 +40,16 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("--mode", help="offline (random batches, default) or online")
     add("--steps", type=int, metavar="N",
         help="Adam updates (default: 100 offline, one pass over the frames online)")
+    add("--crop", type=int, nargs=2, metavar=("H", "W"),
+        help="adapt on random H x W windows of the frames (default: whole frames)")
     add("--lr", type=float, help="learning rate (default 1e-4)")
     add("--batch-size", type=int, metavar="N", help="frames per step (offline; default 1)")
     add("--smoothness", type=float, metavar="W",
         help="weight of the edge-aware smoothness term (default 1e-3; 0: off)")
     add("--max-disp", type=int, metavar="D",
         help="maximum disparity in pixels (default: the model's own)")
+    add("--precision", metavar="P",
+        help="the model's autocast: fp32 (default), bf16 (CPU or CUDA), fp16 (CUDA)")
     add("--score-frames", type=int, metavar="N",
         help="frames whose photometric loss is reported before and after (0: all)")
     add("--out", metavar="CHECKPOINT",
@@ -65,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
     # Flags left out are None and leave the config's defaults (named in the help) in place.
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)}
+    given["crop"] = tuple(args.crop) if args.crop else None
     config = AdaptConfig(**{k: v for k, v in given.items() if v is not None})
     try:
         result = adapt(config)

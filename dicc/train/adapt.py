@@ -1,7 +1,8 @@
 """Self-supervised adaptation behind ``dicc adapt``: a model's weights updated on unlabeled
 stereo pairs by the photometric loss of :mod:`dicc.train.photometric` (MADNet's setting).
 
-Two modes, each taking ``steps`` Adam updates at a constant learning rate:
+Two modes, each taking ``steps`` Adam updates at a constant learning rate, on whole frames
+or (``crop``) on random windows of them, the same window of both views:
 
 - ``offline``: mini-batches of ``batch_size`` frames drawn at random (seeded) from the
   frames, several passes over them (default 100 steps);
@@ -34,7 +35,7 @@ from torch import Tensor
 
 from dicc.datasets.base import StereoDataset
 from dicc.datasets.pairs import PairsDataset
-from dicc.devices import pick_device
+from dicc.devices import autocast, check_precision, pick_device
 from dicc.errors import UsageError
 from dicc.evaluation.runner import check_max_disp, check_output, open_dataset
 from dicc.hub import checkpoint
@@ -68,10 +69,12 @@ class AdaptConfig:
     limit: int = 0
     mode: str = "offline"
     steps: int | None = None
+    crop: tuple[int, int] | None = None  # (H, W) random windows of the frames, else whole
     lr: float = 1e-4  # MADNet's online-adaptation rate
     batch_size: int = 1
     smoothness: float = 1e-3  # Monodepth2's weight for the mean-normalised disparity
     max_disp: int | None = None
+    precision: str = "fp32"  # the model's autocast (dicc.devices); the loss is float32
     score_frames: int = 8
     out: str | None = None
     device: str = "auto"
@@ -104,7 +107,10 @@ class AdaptConfig:
         if self.mode == "online" and self.batch_size != 1:
             raise UsageError("--mode online adapts on one frame at a time: drop --batch-size, "
                              "or use --mode offline")
+        if self.crop is not None and (len(self.crop) != 2 or min(self.crop) <= 0):
+            raise UsageError(f"--crop must be two positive sizes H W, got {list(self.crop)}")
         check_max_disp(self.max_disp)
+        check_precision(self.precision)
         return self
 
 
@@ -140,15 +146,15 @@ def adapt(cfg: AdaptConfig) -> AdaptResult:
     scored = range(min(cfg.score_frames or count, count))
     with session.machine(cfg, device), session.StopSignals() as signals:
         torch.manual_seed(cfg.seed)
-        before = score(loaded, frames, scored, cfg.smoothness)
+        before = score(loaded, frames, scored, cfg)
         print(f"adapting {loaded.spec} ({cfg.mode}, {total} steps, lr {cfg.lr:g}) on "
               f"{count} frame(s) of {_frames_spec(cfg)} on {device}; photometric loss "
               f"before {before:.4f}")
         optimizer = torch.optim.Adam([p for p in loaded.model.parameters() if p.requires_grad],
                                      lr=cfg.lr)
         losses, status, start = [], "done", time.perf_counter()
-        for step, indices in enumerate(_schedule(cfg, count, total)):
-            losses.append(update(loaded, optimizer, frames, indices, cfg.smoothness, step))
+        for step, (indices, window) in enumerate(_schedule(cfg, count, total)):
+            losses.append(update(loaded, optimizer, frames, indices, cfg, step, window))
             if step + 1 == total or (step + 1) % max(1, total // 10) == 0:
                 window = losses[-max(1, total // 10):]
                 print(f"step {step + 1}/{total}: loss {sum(window) / len(window):.4f}")
@@ -156,7 +162,7 @@ def adapt(cfg: AdaptConfig) -> AdaptResult:
                 status = "stopped"
                 break
         seconds = time.perf_counter() - start
-        after = score(loaded, frames, scored, cfg.smoothness)
+        after = score(loaded, frames, scored, cfg)
     result = AdaptResult(loaded, status, len(losses), total, before, after, seconds, out, losses,
                          signals.signal)
     if out is not None:
@@ -202,14 +208,34 @@ def check_adaptable(loaded: LoadedModel, saving: bool) -> None:
                          "rebuild it: drop --out to adapt and measure it without saving")
 
 
-def _schedule(cfg: AdaptConfig, count: int, total: int) -> Iterator[list[int]]:
-    """The frame indices of each of the `total` steps (see the module docstring)."""
+Window = tuple[float, float] | None  # where a crop lies, (top, left) as fractions of the room
+
+
+def _schedule(cfg: AdaptConfig, count: int, total: int) -> Iterator[tuple[list[int], Window]]:
+    """The frame indices of each of the `total` steps (see the module docstring), and where
+    the step's crop lies (None: no --crop), drawn from one generator of ``cfg.seed``."""
     generator = torch.Generator().manual_seed(cfg.seed)
     for step in range(total):
         if cfg.mode == "online":
-            yield [step % count]
+            indices = [step % count]
         else:
-            yield torch.randint(count, (cfg.batch_size,), generator=generator).tolist()
+            indices = torch.randint(count, (cfg.batch_size,), generator=generator).tolist()
+        window = None if cfg.crop is None else tuple(torch.rand(2, generator=generator).tolist())
+        yield indices, window
+
+
+def _cropped(images: tuple[Tensor, Tensor], crop: tuple[int, int] | None, window: Window
+             ) -> tuple[Tensor, Tensor]:
+    """The same (H, W) = `crop` window of both (B, 3, H', W') views, placed by `window`."""
+    if crop is None or window is None:
+        return images
+    height, width = images[0].shape[-2:]
+    if crop[0] > height or crop[1] > width:
+        raise UsageError(f"--crop {crop[0]} {crop[1]} is larger than the frames ({height}x"
+                         f"{width}); pass a smaller --crop")
+    top = int(window[0] * (height - crop[0] + 1))
+    left = int(window[1] * (width - crop[1] + 1))
+    return tuple(x[..., top:top + crop[0], left:left + crop[1]] for x in images)
 
 
 def _batch(frames: StereoDataset, indices: list[int], device: torch.device
@@ -226,24 +252,28 @@ def _batch(frames: StereoDataset, indices: list[int], device: torch.device
 # ---------------------------------------------------------------------------- the steps
 
 
-def _disparity(loaded: LoadedModel, left: Tensor, right: Tensor, where: str) -> Tensor:
-    """The model's (B, H, W) disparity in pixels; input mistakes as UsageErrors."""
+def _disparity(loaded: LoadedModel, left: Tensor, right: Tensor, precision: str,
+               where: str) -> Tensor:
+    """The model's (B, H, W) disparity in pixels under `precision`'s autocast; input mistakes
+    as UsageErrors."""
     try:
-        return loaded.model(left, right)["disp"]
+        with autocast(loaded.device, precision):
+            return loaded.model(left, right)["disp"]
     except ValueError as err:  # the models' own input checks, written for users
         raise UsageError(f"{where}: {err}") from None
 
 
 def update(loaded: LoadedModel, optimizer: torch.optim.Optimizer, frames: StereoDataset,
-           indices: list[int], smoothness: float, step: int) -> float:
-    """One Adam step on the photometric loss of frames `indices`; returns the loss.
-    TrainingDiverged when it is not finite (nothing is written then)."""
-    left, right = _batch(frames, indices, loaded.device)
-    disp = _disparity(loaded, left, right, f"frame {indices[0]}")
+           indices: list[int], cfg: AdaptConfig, step: int, window: Window = None) -> float:
+    """One Adam step on the photometric loss of frames `indices` (cropped at `window` when
+    ``cfg.crop`` is set); returns the loss. TrainingDiverged when it is not finite (nothing
+    is written then)."""
+    left, right = _cropped(_batch(frames, indices, loaded.device), cfg.crop, window)
+    disp = _disparity(loaded, left, right, cfg.precision, f"frame {indices[0]}")
     if not disp.requires_grad:
         raise UsageError(f"--model {loaded.spec} returns a disparity that does not depend "
                          "differentiably on its weights, so nothing can adapt")
-    loss, parts = photometric_loss(left, right, disp, smoothness)
+    loss, parts = photometric_loss(left, right, disp, cfg.smoothness)
     if not math.isfinite(parts["loss"]):
         raise TrainingDiverged(f"the photometric loss became {parts['loss']} at step "
                                        f"{step}: nothing was written; lower --lr")
@@ -254,13 +284,13 @@ def update(loaded: LoadedModel, optimizer: torch.optim.Optimizer, frames: Stereo
 
 
 @torch.no_grad()
-def score(loaded: LoadedModel, frames: StereoDataset, indices: range, smoothness: float) -> float:
+def score(loaded: LoadedModel, frames: StereoDataset, indices: range, cfg: AdaptConfig) -> float:
     """Mean photometric loss (with its smoothness term) of the model over frames `indices`."""
     losses = []
     for index in indices:
         left, right = _batch(frames, [index], loaded.device)
-        disp = _disparity(loaded, left, right, f"frame {index}")
-        losses.append(photometric_loss(left, right, disp, smoothness)[1]["loss"])
+        disp = _disparity(loaded, left, right, cfg.precision, f"frame {index}")
+        losses.append(photometric_loss(left, right, disp, cfg.smoothness)[1]["loss"])
     return sum(losses) / len(losses)
 
 
@@ -293,7 +323,12 @@ def command_line(cfg: AdaptConfig) -> str:
         if value == defaults[name] or (name == "out" and not value):
             continue
         flag = "--" + name.replace("_", "-")
-        words += [flag] if value is True else [flag, str(value)]
+        if value is True:
+            words.append(flag)
+        elif isinstance(value, list | tuple):
+            words += [flag, *map(str, value)]
+        else:
+            words += [flag, str(value)]
     return shlex.join(words)
 
 

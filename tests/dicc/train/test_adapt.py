@@ -55,6 +55,13 @@ NETS = textwrap.dedent('''
                 os.kill(os.getpid(), signal.SIGTERM)
             return super().forward(left, right)
 
+    class Recorder(TinyNet):
+        sizes = []
+
+        def forward(self, left, right):
+            Recorder.sizes.append(tuple(left.shape[-2:]))
+            return super().forward(left, right)
+
     def tiny():
         torch.manual_seed(0)
         return TinyNet()
@@ -64,6 +71,10 @@ NETS = textwrap.dedent('''
 
     def nan():
         return NaN()
+
+    def recorder():
+        Recorder.sizes = []
+        return Recorder()
 
     def signals():
         SignalsOnFirstStep.calls = 0
@@ -112,6 +123,15 @@ def test_online_takes_the_frames_in_order_one_pass_by_default(nets, rds_file, mo
     assert len(seen) == 100 and all(len(b) == 2 and set(b) <= {0, 1, 2, 3} for b in seen)
 
 
+def test_a_crop_adapts_on_windows_and_scores_whole_frames(nets, rds_file):
+    result = adapt(_config(rds_file, model="user_nets:recorder", crop=(32, 48), steps=3))
+    sizes = sys.modules["user_nets"].Recorder.sizes
+    # After the resolver's probe: two frames scored, three cropped steps, two frames scored.
+    assert sizes[1:] == [(64, 96)] * 2 + [(32, 48)] * 3 + [(64, 96)] * 2 and result.step == 3
+    with pytest.raises(UsageError, match="larger than the frames"):
+        adapt(_config(rds_file, crop=(32, 128)))
+
+
 @pytest.mark.parametrize("options, words", [
     ({"mode": "sideways"}, "--mode"),
     ({"steps": 0}, "--steps must be positive"),
@@ -123,6 +143,8 @@ def test_online_takes_the_frames_in_order_one_pass_by_default(nets, rds_file, mo
     ({"limit": -1}, "--limit"),
     ({"score_frames": -2}, "--score-frames"),
     ({"max_disp": 0}, "--max-disp"),
+    ({"precision": "fp8"}, "unknown precision"),
+    ({"crop": (0, 32)}, "--crop must be two positive sizes"),
     ({"left": "a.png"}, "--left and --right"),
     ({"left": "a.png", "right": "b.png"}, "not both"),
     ({"data": ""}, "--data SPEC"),
@@ -178,6 +200,6 @@ def test_the_checkpoint_says_how_it_was_made_and_is_never_replaced(rds_file, tmp
     assert result.after != result.before
     frames = open_dataset(str(rds_file), "test")
     saved = resolve_model(str(out))
-    assert score(saved, frames, range(1), cfg.smoothness) == pytest.approx(result.after, abs=1e-6)
+    assert score(saved, frames, range(1), cfg) == pytest.approx(result.after, abs=1e-6)
     with pytest.raises(UsageError, match="already exists"):
         adapt(cfg)

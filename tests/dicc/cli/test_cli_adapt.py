@@ -18,8 +18,8 @@ def test_adapt_on_a_pair_writes_a_checkpoint_that_says_how_it_was_made(dicc_run,
                                                                        tmp_path):
     write_pair(tmp_path, 64, 96, shift=3)
     done = dicc_run("adapt", "--model", "regression", "--allow-untrained", "--left", "left.png",
-                    "--right", "right.png", "--steps", "2", "--max-disp", "12", "--out",
-                    "adapted", *FAST)
+                    "--right", "right.png", "--steps", "2", "--crop", "64", "64", "--max-disp",
+                    "12", "--out", "adapted", *FAST)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "done: 2/2 steps" in done.stdout and "photometric loss" in done.stdout
     assert "checkpoint adapted.safetensors; score it with dicc eval --model adapted.safetensors" \
@@ -28,7 +28,8 @@ def test_adapt_on_a_pair_writes_a_checkpoint_that_says_how_it_was_made(dicc_run,
     assert info["model"] == "regression" and info["options"]["max_disp"] == 12
     assert info["dataset"]["spec"] == "pairs:left.png,right.png"
     assert info["command"] == ("dicc adapt --model regression --left left.png --right right.png "
-                               "--steps 2 --max-disp 12 --out adapted --device cpu --threads 1 "
+                               "--steps 2 --crop 64 64 --max-disp 12 --out adapted --device cpu "
+                               "--threads 1 "
                                "--allow-untrained")
 
 
