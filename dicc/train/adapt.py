@@ -127,6 +127,7 @@ class AdaptResult:
     before: float
     after: float
     seconds: float
+    scored_frames: int  # how many frames `before` and `after` average over
     out: Path | None = None  # the checkpoint's weights file
     losses: list[float] = field(default_factory=list)  # the loss of every step
     signal: int | None = None  # the signal that stopped the run
@@ -163,8 +164,8 @@ def adapt(cfg: AdaptConfig) -> AdaptResult:
                 break
         seconds = time.perf_counter() - start
         after = score(loaded, frames, scored, cfg)
-    result = AdaptResult(loaded, status, len(losses), total, before, after, seconds, out, losses,
-                         signals.signal)
+    result = AdaptResult(loaded, status, len(losses), total, before, after, seconds,
+                         len(scored), out, losses, signals.signal)
     if out is not None:
         save(loaded, cfg, frames, result)
     return result
@@ -341,7 +342,7 @@ def save(loaded: LoadedModel, cfg: AdaptConfig, frames: StereoDataset,
     adaptation = {
         "mode": cfg.mode, "status": result.status, "steps": result.step,
         "photometric_before": result.before, "photometric_after": result.after,
-        "scored_frames": min(cfg.score_frames or len(frames), len(frames)),
+        "scored_frames": result.scored_frames,
         "from": {"spec": portable_config(cfg)["model"], "id": origin.get("id"),
                  "command": origin.get("command")},
     }

@@ -186,7 +186,7 @@ def test_a_stop_signal_ends_after_the_current_step(nets, rds_file):
 def test_the_checkpoint_says_how_it_was_made_and_is_never_replaced(rds_file, tmp_path):
     out = tmp_path / "adapted"
     cfg = _config(rds_file, model="regression", allow_untrained=True, steps=2, limit=1,
-                  score_frames=1, lr=1e-3, out=str(out))
+                  score_frames=0, lr=1e-3, out=str(out))
     result = adapt(cfg)
     info = read_sidecar(out)
     assert info["model"] == "regression" and info["step"] == 2
@@ -194,6 +194,7 @@ def test_the_checkpoint_says_how_it_was_made_and_is_never_replaced(rds_file, tmp
     assert "--steps 2" in info["command"] and "--allow-untrained" in info["command"]
     assert info["adaptation"]["mode"] == "offline" and info["adaptation"]["status"] == "done"
     assert info["adaptation"]["photometric_after"] == pytest.approx(result.after)
+    assert info["adaptation"]["scored_frames"] == 1  # --score-frames 0: all of --limit 1
     assert info["dataset"]["sha256_head"] and info["dataset"]["name"] == "rds"
     assert info["train_minutes"] >= 0
     # The file holds the adapted weights: they score what the run measured after adapting.
