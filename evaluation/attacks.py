@@ -105,12 +105,13 @@ def not_attackable(label: str, why: str) -> NotAttackable:
 
 @contextlib.contextmanager
 def _eval_mode(model) -> Iterator[None]:
-    """`model` in eval mode (BatchNorm statistics fixed) with gradients on, as it was after."""
+    """`model` in eval mode (BatchNorm statistics fixed) with gradients on, even inside a
+    caller's ``torch.no_grad`` or ``inference_mode``; as it was after."""
     training = getattr(model, "training", False)
     if training:
         model.eval()
     try:
-        with torch.enable_grad():
+        with torch.inference_mode(False), torch.enable_grad():
             yield
     finally:
         if training:
@@ -130,19 +131,20 @@ def attack_pair(model, left: Tensor, right: Tensor, gt: Tensor, valid: Tensor,
     `valid` (B, H, W) bool; a view that is not attacked comes back as it was. With no scored
     pixel there is nothing to raise: the pair comes back unchanged. `label` names the model
     in errors (default: its class name)."""
-    mask = scored_mask(gt, valid)
-    if not bool(mask.any()):
-        return left, right
     targets = ("left", "right") if config.views == "both" else (config.views,)
-    clean = {"left": left.detach(), "right": right.detach()}
-    generator = torch.Generator(device=left.device).manual_seed(config.seed)
-    adv = dict(clean)
-    for view in targets:
-        if config.method == "pgd":
-            noise = torch.rand(clean[view].shape, generator=generator, device=left.device)
-            adv[view] = _project(clean[view] + (2 * noise - 1) * config.eps, clean[view],
-                                 config.eps)
     with _eval_mode(model):
+        # Copies: the caller's tensors (inference tensors, even) never enter the graph.
+        gt, mask = gt.clone(), scored_mask(gt, valid).clone()
+        if not bool(mask.any()):
+            return left, right
+        clean = {"left": left.detach().clone(), "right": right.detach().clone()}
+        adv = {view: image.clone() for view, image in clean.items()}
+        generator = torch.Generator(device=left.device).manual_seed(config.seed)
+        for view in targets:
+            if config.method == "pgd":
+                noise = torch.rand(clean[view].shape, generator=generator, device=left.device)
+                adv[view] = _project(clean[view] + (2 * noise - 1) * config.eps, clean[view],
+                                     config.eps)
         for _ in range(config.iterations):
             inputs = {view: adv[view].requires_grad_(view in targets) for view in adv}
             loss = end_point_error(model, inputs["left"], inputs["right"], gt, mask)
@@ -155,8 +157,9 @@ def attack_pair(model, left: Tensor, right: Tensor, gt: Tensor, valid: Tensor,
                 # A NaN in the gradient would spread into the image; it says nothing there.
                 step = config.step * torch.nan_to_num(grad, nan=0.0).sign()
                 adv[view] = _project(adv[view].detach() + step, clean[view], config.eps)
-            adv = {view: tensor.detach() for view, tensor in adv.items()}
-    return adv["left"], adv["right"]
+            adv = {view: image.detach() for view, image in adv.items()}
+    return (adv["left"] if "left" in targets else left,
+            adv["right"] if "right" in targets else right)
 
 
 def _project(image: Tensor, clean: Tensor, eps: float) -> Tensor:

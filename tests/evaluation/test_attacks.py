@@ -127,6 +127,17 @@ def test_a_model_in_training_mode_is_attacked_in_eval_mode_and_given_back_as_it_
     assert model.training and all(torch.equal(v, stats[k]) for k, v in model.state_dict().items())
 
 
+def test_an_attack_inside_inference_mode_still_gets_its_gradient():
+    torch.manual_seed(0)
+    model = build_model("regression", max_disp=12).eval()
+    with torch.inference_mode():
+        left, right, gt, valid = (t.clone() for t in rds_pair(64, 64))
+        adv_left, adv_right = attack_pair(model, left, right, gt, valid,
+                                          AttackConfig("fgsm", 2 / 255, views="left"))
+    assert (adv_left - left).abs().max() == pytest.approx(2 / 255) and adv_right is right
+    assert not left.requires_grad
+
+
 @pytest.fixture(scope="module")
 def trained():
     """The shipped regression network and a 64x64 RDS frame it matches."""
