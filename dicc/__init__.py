@@ -5,7 +5,11 @@ The public entry points are imported lazily, so that ``import dicc.datasets`` (o
 
 - ``dicc.build_model(name, max_disp=..., **options)``: one registry over every model.
 - ``dicc.load_checkpoint(path)``: rebuild a trained model from its safetensors + JSON sidecar.
-- ``dicc.load_pretrained(name)``: a checkpoint shipped with the package, by name.
+- ``dicc.load_pretrained(name)``: a checkpoint shipped with the package, by name;
+  ``dicc.load_pretrained(name, precision="bf16")`` (or ``"fp32"``) gives the inference model
+  whose plain ``model(left, right)`` runs the fastest measured path (dicc.hub.engines), and
+  ``dicc.compile_engine(model, engine, precision)`` runs a model by torch.compile, ONNX
+  Runtime or OpenVINO.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ _LAZY = {
     "list_models": "dicc.models.registry",
     "load_checkpoint": "dicc.hub.checkpoint",
     "load_pretrained": "dicc.hub.checkpoint",
+    "compile_engine": "dicc.hub.engines",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -15,6 +15,7 @@ from typing import Any
 from dicc.files import atomic_write
 
 BEGIN, END = "<!-- bench:models -->", "<!-- /bench:models -->"
+ERROR_CHARS = 240  # a failed row's error in the table (the JSON keeps all of it)
 
 # The targets of the performance issue: (key, what, threshold, higher is better).
 TARGETS = {
@@ -109,7 +110,9 @@ def rows_table(document: dict[str, Any], markdown: bool = False) -> str:
     for row in document["rows"]:
         if row.get("error"):  # in the last column, so that it widens no other
             cells = [row["case"], row["size"], row["precision"]]
-            body.append(cells + [""] * (len(ROW_COLUMNS) - 4) + [f"error: {row['error']}"])
+            # One line however many the message has (OpenVINO's hold a whole pass trace).
+            error = " ".join(str(row["error"]).split())[:ERROR_CHARS]
+            body.append(cells + [""] * (len(ROW_COLUMNS) - 4) + [f"error: {error}"])
         else:
             body.append([cell(row, peaks) for _, _, cell in ROW_COLUMNS])
     return table([c[0] for c in ROW_COLUMNS], [c[1] for c in ROW_COLUMNS], body, markdown)

@@ -198,6 +198,16 @@ def export_graph(model: nn.Module, keys: Sequence[str], example: tuple[Tensor, T
         )
 
 
+def fold_weights(proto: Any) -> bytes:
+    """The serialized ONNX `proto` with what it computes from its weights alone (the split
+    first layer's masked halves) folded into constants: NNCF quantizes only constant weights
+    (OpenVINO's "FakeQuantize on weights was not folded to constant" otherwise), and the
+    optimizer's default limit (8192 elements) leaves a 64 x 32 x 3 x 3 weight unfolded."""
+    optimizer = _optional("onnxscript.optimizer")
+    folded = optimizer.optimize(proto, input_size_limit=1 << 24, output_size_limit=1 << 24)
+    return folded.SerializeToString()
+
+
 class GraphEngine(Engine):
     """An exported graph run by ONNX Runtime or OpenVINO on the CPU: ``run(feed) -> arrays``
     in the order of ``keys``."""
@@ -309,7 +319,7 @@ def compile_engine(model: nn.Module, engine: str = "torch", precision: str = "fp
     example = tuple(torch.rand(1, 3, height, width, generator=generator) for _ in range(2))
     with torch.no_grad():
         keys = tuple(source(*example))
-    graph = export_graph(source, keys, example).model_proto.SerializeToString()
+    graph = fold_weights(export_graph(source, keys, example).model_proto)
     if calibration is None and precision == "int8":
         calibration = calibration_pairs(height, width, getattr(source, "max_disp", 48))
     build = _onnxruntime if engine == "onnxruntime" else _openvino

@@ -51,8 +51,11 @@ def test_compare_gives_max_and_mean_differences_and_the_accuracy_change(tmp_path
     assert row["reference"] == "dicc-plain" and row["speedup_vs_reference"] == 2.0
     assert (row["max_disp_diff_px"], row["mean_disp_diff_px"]) == (2.0, 0.5)
     assert (row["delta_epe"], row["delta_bad_3"]) == (0.25, -0.5)
-    table = rows_table({"rows": [reference, row]})
+    failed = {**row, "error": "RuntimeError: Exception from core.cpp:\n\nFakeQuantize on weights"}
+    table = rows_table({"rows": [reference, row, failed]})
     assert "mean Δdisp px" in table and "+0.250" in table and "-0.50" in table
+    assert len(table.splitlines()) == 4  # the header, two rows and the error on one line
+    assert "error: RuntimeError: Exception from core.cpp: FakeQuantize on weights" in table
 
 
 def test_the_user_call_row_is_measured_and_scored_against_the_plain_path():

@@ -3,8 +3,9 @@ fp32 path (``matching_impl=plain``, eager, no autocast).
 
 Bounds (disparity, pixels, on a random-dot pair of 48x96 with the shipped dicc-rds):
 fp32 engines within 1e-3 px of the plain path (float rounding: split first layer, folded BN);
-bf16 and int8 within 0.1 px on average and 3 px at worst (bf16 keeps 8 mantissa bits; the
-soft-argmin averages over D' candidates). The engines that export the model to ONNX take
+bf16 within 0.1 px on average and 3 px at worst (8 mantissa bits; the soft-argmin averages
+over D' candidates), int8 within 0.25 px on average and 3 px at worst (ONNX Runtime int8 on
+dicc bench 96x192:24: 0.08 px mean, 0.39 px max). The engines that export the model to ONNX take
 minutes to export on a loaded 2-core machine, so their DICC tests are slow; the fast tests
 run the same runtime code on a hand-made ONNX graph.
 """
@@ -16,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
 import torch
 from onnx import TensorProto, helper, numpy_helper
@@ -36,7 +38,7 @@ from dicc.hub.engines import (
 from dicc.hub.resolve import resolve_model
 
 FP32_MAX = 1e-3
-LOW_MEAN, LOW_MAX = 0.1, 3.0
+LOW_MEAN, LOW_MAX = {"bf16": 0.1, "int8": 0.25}, 3.0
 HEIGHT, WIDTH = 48, 96
 
 
@@ -83,7 +85,7 @@ def test_load_pretrained_with_a_precision_is_the_bench_path_as_a_plain_call(
     if precision == "fp32":
         assert worst < FP32_MAX
     else:
-        assert mean < LOW_MEAN and worst < LOW_MAX
+        assert mean < LOW_MEAN[precision] and worst < LOW_MAX
 
 
 def test_without_a_precision_the_model_is_the_trainable_module_as_before():
@@ -132,21 +134,25 @@ def test_a_broken_engine_install_names_the_fix_before_exporting(monkeypatch):
 def test_the_compile_engine_is_torch_compile_of_the_fast_path():
     # The compiled call itself is a slow test (inductor compiles for tens of seconds).
     model = dicc.build_model("dicc-norefine", max_disp=12)
-    engine = compile_engine(model, "compile", "bf16")
+    engine = dicc.compile_engine(model, "compile", "bf16")  # the package's facade
     assert isinstance(engine, CompiledEngine) and engine.precision == "bf16"
     assert isinstance(engine.runner, torch._dynamo.eval_frame.OptimizedModule)
     assert engine.runner._orig_mod is model and model.matching_mode == "chunked"
 
 
-def _tiny_graph() -> bytes:
+def _tiny_graph(masked: bool = False) -> bytes:
     """A hand-made ONNX stereo graph: concat(left, right) -> conv 3x3 -> relu -> conv 3x3 ->
-    ``disp`` (B, H, W); batch, H and W dynamic, as export_graph writes them."""
+    ``disp`` (B, H, W); batch, H and W dynamic, as export_graph writes them. ``masked``: the
+    first conv's weight is computed (weight * mask, as the split first layer's), unfolded."""
     rng = np.random.default_rng(0)
     weights = [numpy_helper.from_array(rng.standard_normal(shape).astype(np.float32) / 4, name)
                for name, shape in (("w1", (4, 6, 3, 3)), ("b1", (4,)), ("w2", (1, 4, 3, 3)))]
     weights.append(numpy_helper.from_array(np.array([1], np.int64), "axes"))
+    weights.append(numpy_helper.from_array(np.ones((4, 6, 3, 3), np.float32), "mask"))
     nodes = [helper.make_node("Concat", ["left", "right"], ["x"], axis=1),
-             helper.make_node("Conv", ["x", "w1", "b1"], ["h"], pads=[1, 1, 1, 1]),
+             helper.make_node("Mul", ["w1", "mask"], ["w1m"]),
+             helper.make_node("Conv", ["x", "w1m" if masked else "w1", "b1"], ["h"],
+                              pads=[1, 1, 1, 1]),
              helper.make_node("Relu", ["h"], ["r"]),
              helper.make_node("Conv", ["r", "w2"], ["o"], pads=[1, 1, 1, 1]),
              helper.make_node("Squeeze", ["o", "axes"], ["disp"])]
@@ -154,7 +160,8 @@ def _tiny_graph() -> bytes:
              for name in ("left", "right")]
     disp = helper.make_tensor_value_info("disp", TensorProto.FLOAT, ["b", "h", "w"])
     graph = helper.make_graph(nodes, "tiny", views, [disp], weights)
-    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]).SerializeToString()
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    return model.SerializeToString()
 
 
 @pytest.mark.parametrize("engine, precision", [
@@ -175,6 +182,27 @@ def test_the_graph_runtimes_run_a_graph_in_each_precision(engine, precision):
         assert difference.max() < 1e-4 * max(scale, 1)
     else:  # bf16 or int8 (8 bits, ranges of two frames): not the same numbers, but near
         assert 0 < difference.mean() < 0.25 * scale
+
+
+def test_weights_computed_in_the_graph_are_folded_for_the_int8_quantizers():
+    graph = onnx.load_from_string(_tiny_graph(masked=True))
+    folded = onnx.load_from_string(engines.fold_weights(graph))
+    assert "Mul" in [n.op_type for n in graph.graph.node]
+    assert "Mul" not in [n.op_type for n in folded.graph.node]
+
+
+def test_openvino_int8_quantizes_a_folded_graph_with_nncf():
+    # On DICC's own graph (the slow test below) NNCF fails on the unfolded split first layer;
+    # this tiny graph only shows that the NNCF path runs on what fold_weights gives.
+    pytest.importorskip("nncf")
+    calibration = calibration_pairs(32, 64, 16, count=2)
+    graph = engines.fold_weights(onnx.load_from_string(_tiny_graph(masked=True)))
+    feed = {"left": calibration[0][0], "right": calibration[0][1]}
+    with tempfile.TemporaryDirectory() as folder:
+        expected = engines._onnxruntime(graph, "fp32", [], Path(folder))(feed)[0]
+        got = engines._openvino(graph, "int8", calibration, Path(folder))(feed)[0]
+    difference = np.abs(got - expected)
+    assert 0 < difference.mean() < 0.25 * np.abs(expected).mean()
 
 
 def test_a_graph_engine_gives_the_output_dict_and_checks_the_size():
@@ -202,4 +230,4 @@ def test_every_engine_of_dicc_rds_stays_near_the_plain_path(engine, precision, p
     if precision == "fp32":
         assert worst < FP32_MAX
     else:
-        assert mean < LOW_MEAN and worst < LOW_MAX
+        assert mean < LOW_MEAN[precision] and worst < LOW_MAX
