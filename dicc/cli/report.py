@@ -2,8 +2,8 @@
 generalize: the paper's RDS table under both protocols, cross-domain tables, robustness
 sweeps, pictures with cost curves, and parameters / runtime / memory. It trains nothing.
 
-    dicc report --quick                                   # a couple of minutes on a laptop CPU
-    dicc report --out report/                             # the full report
+    dicc report --quick                                   # about a minute on a laptop CPU
+    dicc report --out report/                             # the full report (< 10 min, 2 cores)
     dicc report --models dicc-rds runs/my-run ssd sgbm --data kitti2015:/data/kitti
     dicc report --rds rds.h5 --resume                     # the test split of rds.h5; continue
 
@@ -34,14 +34,22 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("--rds", metavar="FILE.h5",
         help="use the test split of this rdsgen file as the RDS test set")
     add("--quick", action="store_true",
-        help="small frames, 3 frames per domain, 3 sweep points: a couple of minutes")
-    add("--frames", type=int, metavar="N", help="frames per table domain (20; quick 3)")
-    add("--sweep-frames", type=int, metavar="N", help="frames per sweep point (8; quick 2)")
-    add("--sweep-points", type=int, metavar="N", help="points per sweep axis (7; quick 3)")
-    add("--height", type=int, help="height of generated RDS frames (default: training data's)")
-    add("--width", type=int, help="width of generated RDS frames (default: training data's)")
+        help="64x128 frames, 2 test frames and 1 per other cell, 2 corruptions, one "
+        "attack budget on both views: about a minute")
+    add("--frames", type=int, metavar="N",
+        help="frames of the protocol test set (12; quick 2)")
+    add("--domain-frames", type=int, metavar="N",
+        help="frames per other table domain (4; quick 1)")
+    add("--sweep-frames", type=int, metavar="N", help="frames per sweep point (2; quick 1)")
+    add("--sweep-points", type=int, metavar="N", help="points per sweep axis (2..7; 2)")
+    add("--height", type=int,
+        help="height of generated RDS frames (default: the training data's, at most 128; "
+        "quick 64)")
+    add("--width", type=int,
+        help="width of generated RDS frames (default: the training data's, at most 256; "
+        "quick 128)")
     add("--real-scale", type=int, metavar="F",
-        help="downscale real pairs by F (1; quick 4)")
+        help="downscale real pairs by F (4; quick 8)")
     add("--no-motorcycle", action="store_true", help="leave out the Motorcycle pair")
     add("--seed", type=int, help="seed of the generated frames (default 1000)")
     add("--cache", metavar="DIR",
@@ -52,6 +60,17 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
         help="name of a model's row in the tables (repeatable)")
     add("--trained-on", action="append", default=[], metavar="SPEC=TEXT",
         help="what a model was trained on, for a network without a dicc checkpoint")
+    add("--corruptions", nargs="+", metavar="NAME",
+        help="corruptions of section 4a (default: gaussian_noise defocus_blur fog "
+        "jpeg_compression, one per family)")
+    add("--severities", nargs="+", type=int, metavar="S", help="their severities (2 4; quick 3)")
+    add("--corruption-frames", type=int, metavar="N",
+        help="frames per corruption cell (4; quick 1; 0: no corruption section)")
+    add("--eps", nargs="+", type=float, metavar="E",
+        help="attack budgets in 1/255 of the image range (2 8; quick 4)")
+    add("--pgd-steps", type=int, metavar="N", help="PGD iterations (2; quick 1)")
+    add("--attack-frames", type=int, metavar="N",
+        help="frames per attack cell, at half size (2; quick 1; 0: no attack section)")
     add("--device", help="cpu, cuda, cuda:N or auto (default)")
     add("--threads", type=int, help="torch CPU threads (0: torch's default)")
     parser.set_defaults(func=run)
@@ -65,11 +84,16 @@ def run(args: argparse.Namespace) -> int:
     config = ReportConfig.preset(
         args.quick, out=args.out, models=tuple(args.models or ()), data=tuple(args.data),
         data_split=args.data_split, rds=args.rds, frames=args.frames,
+        domain_frames=args.domain_frames,
         sweep_frames=args.sweep_frames, sweep_points=args.sweep_points, height=args.height,
         width=args.width, real_scale=args.real_scale,
         motorcycle=False if args.no_motorcycle else None, seed=args.seed, cache=args.cache,
         resume=args.resume or None, device=args.device, threads=args.threads,
         labels=tuple(args.model_label), trained_on=tuple(args.trained_on),
+        corruptions=tuple(args.corruptions) if args.corruptions else None,
+        severities=tuple(args.severities) if args.severities else None,
+        corruption_frames=args.corruption_frames, eps=tuple(args.eps) if args.eps else None,
+        pgd_steps=args.pgd_steps, attack_frames=args.attack_frames,
     )
     result = run_report(config)
     reused = f", {result.reused} reused" if result.reused else ""

@@ -8,7 +8,8 @@ domain of a report uses one seed, so frame i shows the same scene in all of them
 changes one property and nothing else (the scene is drawn before the texture and the noise).
 
 Real data (the Motorcycle pair, user benchmarks) can be downscaled by an integer factor to
-keep a CPU report short; the disparities are scaled with the image.
+keep a CPU report short; the disparities are scaled with the image. Any domain can carry a
+common corruption (:class:`dicc.evaluation.corruptions.CorruptedDataset`) on its views.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from dicc.datasets.sample import Sample
 from dicc.datasets.scenes import downsample
 from dicc.datasets.transforms import shift_rows
 from dicc.errors import UsageError
+from dicc.evaluation.corruptions import CorruptedDataset
 from dicc.evaluation.runner import open_dataset
 from rdsgen import RDSParams
 from rdsgen.generate import write_dataset
@@ -39,6 +41,7 @@ class Domain:
 
     ``scale``: real data downscaled by this factor. ``vertical_shift``: the right view is
     moved by this many pixels (out[y] = right[y + shift]), ground truth unchanged.
+    ``corruption`` (None: none) at ``severity`` on ``views`` (``both``, ``left``, ``right``).
     """
 
     key: str
@@ -49,6 +52,9 @@ class Domain:
     split: str = "test"
     scale: int = 1
     vertical_shift: float = 0.0
+    corruption: str | None = None
+    severity: int = 0
+    views: str = "both"
 
     @property
     def generated(self) -> bool:
@@ -210,9 +216,16 @@ def generated_file(params: RDSParams, cache: Path) -> Path:
     return path
 
 
-def open_domain(domain: Domain, cache: Path) -> StereoDataset:
-    """The dataset of ``domain`` (generated frames are rendered into ``cache`` if needed);
-    a DatasetError when it holds no frames."""
+def open_domain(domain: Domain, cache: Path, seed: int = 0) -> StereoDataset:
+    """The dataset of ``domain`` (generated frames are rendered into ``cache`` if needed;
+    a corruption is drawn from ``seed``); a DatasetError when it holds no frames."""
+    dataset = _open_frames(domain, cache)
+    if domain.corruption is None:
+        return dataset
+    return CorruptedDataset(dataset, domain.corruption, domain.severity, domain.views, seed)
+
+
+def _open_frames(domain: Domain, cache: Path) -> StereoDataset:
     if domain.generated:
         shift = VerticalShift(domain.vertical_shift) if domain.vertical_shift else None
         return RDSDataset(generated_file(domain.params, cache), split="train", transform=shift)

@@ -4,12 +4,18 @@ its two renderings: one self-contained HTML page and a Markdown twin.
 The HTML embeds every picture as a base64 PNG ``data:`` URI and carries its own small style
 sheet: no external file, font, script or network request, so it opens offline and can be
 mailed as one file. The Markdown writes the pictures as files into a folder beside it.
+
+Every table is also written as CSV and as a LaTeX ``booktabs`` tabular into that folder
+(``report_files/<table>.csv`` and ``.tex``); the Markdown links the files, the HTML carries
+the same two files as ``data:`` download links (so the page still refers to nothing outside).
 """
 
 from __future__ import annotations
 
 import base64
+import csv
 import html
+import io
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +23,10 @@ from pathlib import Path
 from dicc.datasets.io import atomic_write_bytes
 
 PICTURE_FOLDER = "report_files"
-NUMERIC = re.compile(r"[-+0-9.,/ %–]+(\(own\))?")  # cells drawn right-aligned
+NUMERIC = re.compile(r"[-+0-9.,/ %–\[\]]+(\(own\))?")  # cells drawn right-aligned
+LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+                 "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+                 "^": r"\textasciicircum{}", "–": "--", "<": r"\textless{}", ">": r"\textgreater{}"}
 
 
 @dataclass
@@ -36,12 +45,14 @@ class Paragraph:
 
 @dataclass
 class Table:
-    """Cells are text; ``caption`` goes above, ``note`` below."""
+    """Cells are text; ``caption`` goes above, ``note`` below. ``name``: the stem of its CSV
+    and LaTeX files (unique in the report; :func:`write` names tables left empty)."""
 
     columns: list[str]
     rows: list[list[str]]
     caption: str = ""
     note: str = ""
+    name: str = ""
 
 
 @dataclass
@@ -74,9 +85,15 @@ class Document:
     preamble: list[Block]
     sections: list[Section]
 
+    def blocks(self) -> list[Block]:
+        return [*self.preamble, *(b for s in self.sections for b in s.blocks)]
+
+    def tables(self) -> list[Table]:
+        return [b for b in self.blocks() if isinstance(b, Table)]
+
     def pictures(self) -> list[Picture]:
         found = []
-        for block in [*self.preamble, *(b for s in self.sections for b in s.blocks)]:
+        for block in self.blocks():
             if isinstance(block, Picture):
                 found.append(block)
             elif isinstance(block, Grid):
@@ -95,6 +112,7 @@ th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: left; vertic
 th { background: #f2f2f2; } td.num { text-align: right; white-space: nowrap; }
 caption { caption-side: top; text-align: left; font-weight: 600; padding-bottom: 0.3em; }
 .note { color: #555; font-size: 0.85em; margin-top: -1em; }
+.files { font-size: 0.8em; margin-top: -0.8em; }
 figure { margin: 0.6em 0 1.4em; } figcaption { color: #555; font-size: 0.85em; }
 img { max-width: 100%; height: auto; }
 table.grid { width: 100%; table-layout: fixed; } table.grid th:first-child { width: 16%; }
@@ -130,7 +148,13 @@ def _html_block(block: Block) -> str:
         body = "".join("<tr>" + "".join(map(_td, row)) + "</tr>" for row in block.rows)
         caption = f"<caption>{_esc(block.caption)}</caption>" if block.caption else ""
         note = f'<p class="note">{_esc(block.note)}</p>' if block.note else ""
-        return f"<table>{caption}<tr>{head}</tr>{body}</table>{note}"
+        links = " ".join(
+            f'<a download="{_esc(block.name)}.{ext}" href="data:{kind};base64,'
+            f'{base64.b64encode(text.encode()).decode("ascii")}">{ext.upper()}</a>'
+            for ext, kind, text in (("csv", "text/csv", to_csv(block)),
+                                    ("tex", "application/x-tex", to_latex(block))))
+        files = f'<p class="files">as {links}</p>' if block.name else ""
+        return f"<table>{caption}<tr>{head}</tr>{body}</table>{note}{files}"
     head = "".join(f"<th>{_esc(c)}</th>" for c in ["", *block.columns])
     body = "".join(
         f"<tr><th>{_esc(label)}</th>"
@@ -184,7 +208,9 @@ def _md_block(block: Block) -> list[str]:
     if isinstance(block, Table):
         caption = [f"**{block.caption}**", ""] if block.caption else []
         note = [f"*{block.note}*", ""] if block.note else []
-        return [*caption, *_md_table(block.columns, block.rows), "", *note]
+        files = ([f"As [CSV]({PICTURE_FOLDER}/{block.name}.csv), "
+                  f"[LaTeX]({PICTURE_FOLDER}/{block.name}.tex)", ""] if block.name else [])
+        return [*caption, *_md_table(block.columns, block.rows), "", *note, *files]
     rows = [[label, *(_md_link(p) if p else block.empty for p in row)]
             for label, row in block.rows]
     caption = [f"**{block.caption}**", ""] if block.caption else []
@@ -203,15 +229,67 @@ def to_markdown(document: Document) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
+# ---------------------------------------------------------------------------- CSV, LaTeX
+
+
+def to_csv(table: Table) -> str:
+    """The table as CSV: a header row, then the rows, cells as shown."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(table.columns)
+    writer.writerows(table.rows)
+    return buffer.getvalue()
+
+
+def latex_escape(text: str) -> str:
+    """``text`` with LaTeX's special characters escaped (``_`` -> ``\\_``, ``%`` ...)."""
+    return "".join(LATEX_SPECIAL.get(char, char) for char in text)
+
+
+def _latex_row(cells: list[str]) -> str:
+    return " & ".join(map(latex_escape, cells)) + r" \\"
+
+
+def to_latex(table: Table) -> str:
+    """The table as a ``booktabs`` tabular (``\\usepackage{booktabs}``), caption and note as
+    comments: first column left-aligned, the others right-aligned."""
+    row = _latex_row
+    comment = [f"% {line}" for line in (table.caption, table.note) if line]
+    return "\n".join([
+        *comment,
+        r"\begin{tabular}{l" + "r" * (len(table.columns) - 1) + "}",
+        r"\toprule", row(table.columns), r"\midrule", *map(row, table.rows), r"\bottomrule",
+        r"\end{tabular}",
+    ]) + "\n"
+
+
+def _name_tables(document: Document) -> None:
+    """Give every unnamed table a unique file stem from its position and caption."""
+    used = {t.name for t in document.tables() if t.name}
+    for number, table in enumerate(document.tables(), start=1):
+        if table.name:
+            continue
+        slug = re.sub(r"[^A-Za-z0-9]+", "-", table.caption or "table").strip("-").lower()[:40]
+        table.name = f"table-{number:02d}-{slug or 'table'}"
+        if table.name in used:
+            raise ValueError(f"table name {table.name} repeats")
+        used.add(table.name)
+
+
 def write(document: Document, out: str | Path) -> dict[str, Path]:
-    """Write ``out/report.html``, ``out/report.md`` and ``out/report_files/*.png``, each
-    atomically; the pages last, so that a page never links a picture not yet written."""
+    """Write ``out/report.html``, ``out/report.md``, ``out/report_files/*.png`` and each
+    table's ``.csv`` and ``.tex`` there, each atomically; the pages last, so that a page
+    never links a file not yet written."""
     out = Path(out)
     names = [p.name for p in document.pictures()]
     if len(names) != len(set(names)):
         raise ValueError(f"picture names repeat: {sorted(n for n in names if names.count(n) > 1)}")
+    _name_tables(document)
     for picture in document.pictures():
         atomic_write_bytes(out / PICTURE_FOLDER / f"{picture.name}.png", picture.png)
+    for table in document.tables():
+        atomic_write_bytes(out / PICTURE_FOLDER / f"{table.name}.csv", to_csv(table).encode())
+        atomic_write_bytes(out / PICTURE_FOLDER / f"{table.name}.tex", to_latex(table).encode())
     paths = {"markdown": out / "report.md", "html": out / "report.html"}
     atomic_write_bytes(paths["markdown"], to_markdown(document).encode())
     atomic_write_bytes(paths["html"], to_html(document).encode())

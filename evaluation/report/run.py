@@ -9,13 +9,22 @@ Sections (built in :mod:`dicc.evaluation.report.sections`):
    Motorcycle pair, any ``--data`` benchmark);
 3. robustness sweeps (noise, contrast ratio, dot density, vertical misalignment,
    anti-correlation) as line plots;
-4. pictures as in the paper's figures, with the post-softmax cost curves of two pixels;
-5. parameters, runtime and memory per model.
+4. common corruptions (mean corruption error against SGBM, a curve per family, both views
+   against one) and gradient attacks (EPE against eps, FGSM and PGD, one view and both) on
+   a subset of the protocol test set (the full sweep is ``dicc robustness``);
+5. pictures as in the paper's figures, with the post-softmax cost curves of two pixels;
+6. parameters, runtime (warm) and memory per model.
+
+Every table cell carries a 95 % bootstrap interval over frames
+(:mod:`dicc.evaluation.statistics`), and models scored on the same frames are compared
+pairwise with the interval of their difference.
 
 Every score comes from :func:`dicc.evaluation.runner.evaluate` (the loop of ``dicc eval``)
-and is stored as ``OUT/results/<digest>.json`` as soon as it is known; ``resume`` reuses
-those files, so an interrupted report continues where it stopped. Generated RDS frames are
-kept in a cache folder (``cache``, default ``$XDG_CACHE_HOME/dicc/report``).
+and is stored, with its per-frame metrics, as ``OUT/results/<digest>.json`` as soon as it
+is known; ``resume`` reuses those files, so an interrupted report continues where it stopped.
+Generated RDS frames are kept in a cache folder (``cache``, default
+``$XDG_CACHE_HOME/dicc/report``); the frames of a domain are read (and corrupted) once and
+scored by every model from memory.
 """
 
 from __future__ import annotations
@@ -32,13 +41,24 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tqdm import tqdm
 
 from dicc.datasets import DatasetError, parse_dataset_spec
 from dicc.datasets.base import StereoDataset
+from dicc.datasets.sample import Sample
 from dicc.devices import pick_device
 from dicc.errors import UsageError
+from dicc.evaluation.attacks import (
+    AttackConfig,
+    NotAttackable,
+    attack_perturbation,
+    is_attackable,
+)
+from dicc.evaluation.corruptions import FAMILIES, check_corruption
+from dicc.evaluation.report import perturbations as report_perturbations
 from dicc.evaluation.report import render as report_render
 from dicc.evaluation.report import sections as report_sections
+from dicc.evaluation.report.cells import first_frames
 from dicc.evaluation.report.domains import (
     MAX_SWEEP_POINTS,
     SWEEPS,
@@ -52,14 +72,24 @@ from dicc.evaluation.report.domains import (
     with_frames,
 )
 from dicc.evaluation.report.models import Entry, build_entries, default_specs
+from dicc.evaluation.report.perturbations import attack_key
 from dicc.evaluation.runner import environment, evaluate
 from dicc.files import write_json
 from dicc.models.stereo import round_max_disp
 from rdsgen import RDSParams
 from rdsgen.io import read_params
 
-QUICK_MAX_SIZE = (128, 256)  # quick mode renders RDS frames no larger than this (H, W)
+# Generated frames are no larger than this (H, W): the training data's 256x512 at half size
+# (a quarter of the pixels) keeps the default report inside 10 minutes on a 2-core CPU.
+MAX_SIZE = (128, 256)
+QUICK_MAX_SIZE = (64, 128)
 MIN_SIDE = 64  # the regression network's smallest input side
+SCORE_FORMAT = 2  # results files before 2 kept no per-frame metrics: not reused
+# The default corruptions: one per family, none of the slow ones (glass blur: ~17 s a view).
+CORRUPTION_SUBSET = ("gaussian_noise", "defocus_blur", "fog", "jpeg_compression")
+CORRUPTION_VIEWS = ("both", "left")
+ATTACK_METHODS = ("fgsm", "pgd")
+ATTACK_VIEWS = ("both", "left")
 
 
 @dataclass(frozen=True)
@@ -70,12 +100,18 @@ class ReportConfig:
     available) plus SSD and SGBM. ``data``: extra benchmarks (``NAME:ROOT``) scored on
     ``data_split``. ``rds``: an rdsgen file whose test split is the protocol test set
     (default: fresh frames with the statistics the RDS models were trained on). ``frames``
-    per table domain, ``sweep_frames`` per sweep point, ``sweep_points`` per axis.
+    of the protocol test set, ``domain_frames`` per other table domain, ``sweep_frames`` per
+    sweep point, ``sweep_points`` per axis.
     ``height``/``width``: size of the generated frames (default: the training data's, at most
     128x256 in quick mode). ``real_scale``: real pairs are downscaled by this factor.
     ``threads``: torch CPU threads during the run (0: torch's default). ``labels`` and
     ``trained_on``: ``SPEC=TEXT`` items naming a model's row and what it was trained on (for
     a user's network, whose training data the report cannot read from a checkpoint).
+    ``corruptions`` at ``severities`` on the first ``corruption_frames`` frames of the
+    protocol test set (0: no corruption section); attacks with budgets ``eps`` (in 1/255 of
+    the image range) and ``pgd_steps`` on ``attack_views`` of ``attack_frames`` frames of
+    the test statistics at half size (0: no attacks): a gradient step costs about three
+    forward passes.
     """
 
     out: str = "report"
@@ -84,12 +120,13 @@ class ReportConfig:
     data_split: str = "train"
     rds: str | None = None
     quick: bool = False
-    frames: int = 20
-    sweep_frames: int = 8
-    sweep_points: int = MAX_SWEEP_POINTS
+    frames: int = 12
+    domain_frames: int = 4
+    sweep_frames: int = 2
+    sweep_points: int = 2
     height: int | None = None
     width: int | None = None
-    real_scale: int = 1
+    real_scale: int = 4
     motorcycle: bool = True
     seed: int = 1000
     cache: str | None = None
@@ -98,6 +135,13 @@ class ReportConfig:
     threads: int = 0
     labels: tuple[str, ...] = ()
     trained_on: tuple[str, ...] = ()
+    corruptions: tuple[str, ...] = CORRUPTION_SUBSET
+    severities: tuple[int, ...] = (2, 4)
+    corruption_frames: int = 4
+    eps: tuple[float, ...] = (2.0, 8.0)
+    pgd_steps: int = 2
+    attack_frames: int = 2
+    attack_views: tuple[str, ...] = ATTACK_VIEWS
 
     @classmethod
     def preset(cls, quick: bool = False, **given: Any) -> ReportConfig:
@@ -106,7 +150,7 @@ class ReportConfig:
         return dataclasses.replace(base, **{k: v for k, v in given.items() if v is not None})
 
     def validate(self) -> ReportConfig:
-        for name in ("frames", "sweep_frames", "real_scale"):
+        for name in ("frames", "domain_frames", "sweep_frames", "real_scale"):
             if getattr(self, name) < 1:
                 flag = "--" + name.replace("_", "-")
                 raise UsageError(f"{flag} must be at least 1, got {getattr(self, name)}")
@@ -122,10 +166,38 @@ class ReportConfig:
             raise UsageError(f"--seed must be >= 0, got {self.seed}")
         if self.threads < 0:
             raise UsageError(f"--threads must be >= 0 (0: torch's default), got {self.threads}")
+        for name in ("corruption_frames", "attack_frames", "pgd_steps"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"--{name.replace('_', '-')} must be >= 0 (0: no such section), "
+                                 f"got {getattr(self, name)}")
+        if len(set(self.corruptions)) != len(self.corruptions) or not self.severities:
+            raise UsageError("--corruptions must not repeat a name and --severities must name "
+                             "at least one severity")
+        for name in self.corruptions:
+            for severity in self.severities:
+                check_corruption(name, severity)
+        if not all(0 < eps <= 255 for eps in self.eps) or not self.eps:
+            raise UsageError(f"--eps takes budgets in (0, 255] (units of 1/255), got "
+                             f"{' '.join(f'{e:g}' for e in self.eps) or 'none'}")
+        if self.attack_frames and not self.pgd_steps:
+            raise UsageError("--pgd-steps must be at least 1 when attacks run "
+                             "(--attack-frames 0 leaves them out)")
         return self
 
+    @property
+    def attacks(self) -> list[AttackConfig]:
+        """Every attack of the report: method x eps x attacked views."""
+        if not self.attack_frames:
+            return []
+        return [AttackConfig(method, eps / 255, steps=self.pgd_steps, views=views,
+                             seed=self.seed)
+                for views in self.attack_views for method in ATTACK_METHODS for eps in self.eps]
 
-QUICK = ReportConfig(quick=True, frames=3, sweep_frames=2, sweep_points=3, real_scale=4)
+
+QUICK = ReportConfig(quick=True, frames=2, domain_frames=1, sweep_frames=1, sweep_points=2,
+                     real_scale=8, corruptions=("gaussian_noise", "defocus_blur"),
+                     severities=(3,), corruption_frames=1, eps=(4.0,), pgd_steps=1,
+                     attack_frames=1, attack_views=("both",))
 
 
 def default_cache() -> Path:
@@ -149,6 +221,8 @@ class Plan:
     synthetic: list[Domain]
     real: list[Domain]
     sweeps: list[tuple[Sweep, list[Domain]]]
+    corrupted: list[Domain]  # the protocol test set under each corruption, severity, views
+    attacked: Domain  # the frames the attacks perturb
 
     @property
     def available(self) -> list[Entry]:
@@ -157,6 +231,13 @@ class Plan:
     @property
     def table_domains(self) -> list[Domain]:
         return [self.reference, *self.synthetic, *self.real]
+
+    def shows_reference(self, domain: Domain) -> bool:
+        """True for a sweep point whose frames are the first ones of the protocol test set
+        (the unchanged end of a sweep): its cells are those frames' rows, not scored again."""
+        same = with_frames(self.base, self.config.sweep_frames, self.config.seed)
+        return (self.reference.generated and not domain.vertical_shift
+                and domain.params == same and self.config.sweep_frames <= self.config.frames)
 
 
 def spec_texts(items: tuple[str, ...], flag: str, specs: list[str]) -> dict[str, str]:
@@ -193,7 +274,7 @@ def reference_params(config: ReportConfig, entries: list[Entry]) -> tuple[RDSPar
 def make_plan(config: ReportConfig, entries: list[Entry]) -> Plan:
     """Decide every domain of the report from ``config`` and the models' training data."""
     params, source = reference_params(config, entries)
-    limit = QUICK_MAX_SIZE if config.quick else (params.height, params.width)
+    limit = QUICK_MAX_SIZE if config.quick else MAX_SIZE
     height = config.height or min(params.height, limit[0])
     width = config.width or min(params.width, limit[1])
     base = with_frames(params, config.frames, config.seed, height=height, width=width)
@@ -215,69 +296,159 @@ def make_plan(config: ReportConfig, entries: list[Entry]) -> Plan:
     sweeps = [(sweep, [sweep_domain(sweep, v, sweep_base)
                        for v in sweep_values(sweep, config.sweep_points)]) for sweep in SWEEPS]
     described = params if config.rds else base
+    corrupted = [corrupted_domain(reference, name, severity, views)
+                 for views in CORRUPTION_VIEWS for name in config.corruptions
+                 for severity in config.severities] if config.corruption_frames else []
     return Plan(config, entries, reference, source, described, base, cross_domains(base), real,
-                sweeps)
+                sweeps, corrupted, attack_domain(base, config))
+
+
+def attack_domain(base: RDSParams, config: ReportConfig) -> Domain:
+    """Fresh frames of the test statistics at half size (no side below the networks'
+    minimum), disparities scaled alike: a gradient attack costs several passes a frame."""
+    factor = min(1.0, max(MIN_SIDE / base.height, 2 * MIN_SIDE / base.width, 0.5))
+    height, width = round(base.height * factor), round(base.width * factor)
+    params = with_frames(base, config.attack_frames, config.seed, height=height, width=width,
+                         min_disp=base.min_disp * factor, max_disp=base.max_disp * factor)
+    return Domain("attack", "RDS for attacks", f"{config.attack_frames} fresh frame(s) of "
+                  f"{height}x{width} px, disparities {params.min_disp:g}-{params.max_disp:g} px "
+                  f"(the test statistics at {factor:g} of their size)", params=params)
+
+
+def corrupted_domain(reference: Domain, name: str, severity: int, views: str) -> Domain:
+    """``reference`` under corruption ``name`` at ``severity`` on ``views``."""
+    return dataclasses.replace(
+        reference, key=f"{name}-{severity}-{views}", label=f"{name} {severity} ({views})",
+        note=f"{reference.label} with {name} ({FAMILIES[name]}) at severity {severity} on "
+             f"{'both views' if views == 'both' else f'the {views} view'}",
+        corruption=name, severity=severity, views=views)
+
 
 
 # ---------------------------------------------------------------------------- scoring
 
 
+class Memo(StereoDataset):
+    """``dataset`` whose samples are loaded (generated frames read, corruptions applied)
+    once and then served from memory: every model of a report scores the same tensors."""
+
+    def __init__(self, dataset: StereoDataset) -> None:
+        self.name, self.splits = dataset.name, dataset.splits
+        super().__init__(dataset.split, dataset.max_disp)
+        self.dataset = dataset
+        self.samples: dict[int, Sample] = {}
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def load(self, index: int) -> Sample:
+        if index not in self.samples:
+            self.samples[index] = self.dataset[index]
+        return self.samples[index]
+
+
 @dataclass
 class Scorer:
-    """Scores models on domains through the runner's ``evaluate``, one result file each."""
+    """Scores models on domains through the runner's ``evaluate``, one result file each.
+    ``total``: frames to score in the whole report (the progress bar's length)."""
 
     cache: Path
     results: Path
     resume: bool
     total: int
     log: Callable[[str], None]
+    seed: int = 0
     done: int = 0
     reused: int = 0
     datasets: dict[str, StereoDataset] = field(default_factory=dict)
     scores: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)
+    memo: tuple[str, Memo] | None = None
+    bar: Any = None
+
+    def __post_init__(self) -> None:
+        # disable=None: no bar when stderr is not a terminal (logs, CI); then a line each.
+        self.bar = tqdm(total=self.total, unit="frame", desc="dicc report", disable=None,
+                        dynamic_ncols=True)
 
     def dataset(self, domain: Domain) -> StereoDataset:
+        """The frames of ``domain``; those of the domain scored last stay in memory."""
         if domain.key not in self.datasets:
-            self.datasets[domain.key] = open_domain(domain, self.cache)
-        return self.datasets[domain.key]
+            self.datasets[domain.key] = open_domain(domain, self.cache, self.seed)
+        if self.memo is None or self.memo[0] != domain.key:
+            self.memo = (domain.key, Memo(self.datasets[domain.key]))
+        return self.memo[1]
 
-    def score(self, entry: Entry, domain: Domain, frames: int, warmup: int = 0) -> dict:
-        """Pooled and per-image-mean metrics per region, runtime and memory of ``entry`` on
-        the first ``frames`` frames of ``domain``, at the domain's disparity range. A model
-        that refuses the frames gets a score with ``failed`` (the reason) and no metrics."""
+    def close(self) -> None:
+        self.bar.close()
+
+    def score(self, entry: Entry, domain: Domain, frames: int, warmup: int = 0,
+              attack: AttackConfig | None = None) -> dict:
+        """Pooled and per-image-mean metrics per region, per-frame metrics, runtime and
+        memory of ``entry`` on the first ``frames`` frames of ``domain`` (under ``attack``
+        when given), at the domain's disparity range. A model that refuses the frames (or
+        cannot be attacked) gets a score with ``failed`` (the reason) and no metrics."""
         dataset = self.dataset(domain)
+        key = domain.key if attack is None else attack_key(domain.key, attack)
+        self._announce(entry, domain, key)
+        try:
+            return self._score(entry, domain, dataset, key, frames, warmup, attack)
+        finally:
+            self.bar.update(min(frames, len(dataset)))
+
+    def _score(self, entry: Entry, domain: Domain, dataset: StereoDataset, key: str,
+               frames: int, warmup: int, attack: AttackConfig | None) -> dict:
         loaded, note = entry.at(round_max_disp(dataset.max_disp))
         identity = {
+            "format": SCORE_FORMAT,
             "model": {"spec": entry.spec, "config": loaded.config,
                       "checkpoint": (loaded.checkpoint or {}).get("id")},
-            "domain": domain.identity(), "frames": frames, "warmup": warmup,
+            "domain": domain.identity(), "frames": frames, "warmup": warmup, "seed": self.seed,
+            "attack": None if attack is None else dataclasses.asdict(attack),
         }
         digest = hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode())
         path = self.results / f"{digest.hexdigest()[:20]}.json"
-        self.done += 1
-        self.log(f"[{self.done}/{self.total}] {entry.spec} on {domain.label}")
         if self.resume and path.is_file():
             self.reused += 1
             score = json.loads(path.read_text())
+        elif attack is not None and not is_attackable(loaded):
+            # Stored like a score: a resumed run knows it without building the attack.
+            score = {**identity, "model_spec": entry.spec, "domain_key": key,
+                     "failed": "not attackable by gradient", "not_attackable": True}
+            write_json(path, score)
         else:
+            perturb = None if attack is None else attack_perturbation(attack)
             try:
-                result = evaluate(loaded, dataset, limit=frames, warmup=warmup)
+                result = evaluate(loaded, dataset, limit=frames, warmup=warmup, perturb=perturb)
             except DatasetError:
                 raise  # bad data: the user's to fix, as in dicc eval
+            except NotAttackable as err:  # its gradient is hidden: for good, so stored
+                score = {**identity, "model_spec": entry.spec, "domain_key": key,
+                         "failed": str(err), "not_attackable": True}
+                write_json(path, score)
             except UsageError as err:  # this model cannot run on these frames (too small...)
-                score = {"model_spec": entry.spec, "domain_key": domain.key, "failed": str(err)}
-                self.scores[(entry.spec, domain.key)] = score
+                score = {"model_spec": entry.spec, "domain_key": key, "failed": str(err)}
+                self.scores[(entry.spec, key)] = score
                 return score
-            score = {
-                **identity, "model_spec": entry.spec, "domain_key": domain.key,
-                "run_max_disp": loaded.max_disp, "note": note,
-                "evaluated": len(result.per_image), "size": result.per_image[0]["size"],
-                "pooled": result.pooled, "per_image_mean": result.per_image_mean,
-                "runtime": result.runtime, "memory": result.memory,
-            }
-            write_json(path, score)
-        self.scores[(entry.spec, domain.key)] = score
+            else:
+                score = {
+                    **identity, "model_spec": entry.spec, "domain_key": key,
+                    "run_max_disp": loaded.max_disp, "note": note,
+                    "evaluated": len(result.per_image), "size": result.per_image[0]["size"],
+                    "pooled": result.pooled, "per_image_mean": result.per_image_mean,
+                    "runtime": result.runtime, "memory": result.memory,
+                    "per_image": result.per_image,
+                }
+                write_json(path, score)
+        self.scores[(entry.spec, key)] = score
         return score
+
+    def _announce(self, entry: Entry, domain: Domain, key: str) -> None:
+        self.done += 1
+        what = f"{entry.spec} on {domain.label}{key[len(domain.key):]}"
+        if self.bar.disable:
+            self.log(f"[{self.done}] {what}")
+        else:
+            self.bar.set_postfix_str(what, refresh=False)
 
 
 # ---------------------------------------------------------------------------- the run
@@ -289,6 +460,12 @@ class ReportResult:
     seconds: float
     evaluations: int
     reused: int
+
+
+def _first_frame(dataset: StereoDataset) -> StereoDataset:
+    """``dataset`` once its first frame has loaded: unreadable images fail here."""
+    dataset[0]
+    return dataset
 
 
 def _stderr(line: str) -> None:
@@ -316,12 +493,17 @@ def _run(config: ReportConfig, log: Callable[[str], None]) -> ReportResult:
     plan = make_plan(config, entries)
     out = Path(config.out).expanduser()
     available = plan.available
-    points = sum(len(domains) for _, domains in plan.sweeps)
-    scorer = Scorer(Path(config.cache).expanduser() if config.cache else default_cache(),
-                    out / "results", config.resume,
-                    len(available) * (len(plan.table_domains) + points), log)
-    for domain in plan.real:  # bad user data fails now, before minutes of work
-        scorer.dataset(domain)[0]
+    cache = Path(config.cache).expanduser() if config.cache else default_cache()
+    # Bad user data fails now, before minutes of work; their frame counts size the bar.
+    real = [len(_first_frame(open_domain(domain, cache))) for domain in plan.real]
+    frames = (config.frames + config.domain_frames * len(plan.synthetic)
+              + sum(min(config.domain_frames, count) for count in real)
+              + config.sweep_frames * sum(not plan.shows_reference(d)
+                                          for _, domains in plan.sweeps for d in domains)
+              + config.corruption_frames * len(plan.corrupted)
+              + config.attack_frames * (len(config.attacks) + bool(config.attacks)))
+    scorer = Scorer(cache, out / "results", config.resume, frames * len(available), log,
+                    seed=config.seed)
     timings: dict[str, float] = {}
 
     def timed(name: str, work: Callable[[], Any]) -> Any:
@@ -332,22 +514,48 @@ def _run(config: ReportConfig, log: Callable[[str], None]) -> ReportResult:
 
     def tables() -> None:
         for domain in plan.table_domains:
-            warmup = 1 if domain is plan.reference or domain in plan.real else 0
+            # The runtimes of section 6 come from these cells: measured warm.
+            warm = domain is plan.reference or domain in plan.real
+            warmup = report_sections.WARMUP if warm else 0
+            frames = config.frames if domain is plan.reference else config.domain_frames
             for entry in available:
-                scorer.score(entry, domain, config.frames, warmup)
+                scorer.score(entry, domain, frames, warmup)
 
     def sweeps() -> None:
         for _, domains in plan.sweeps:
             for domain in domains:
                 for entry in available:
-                    scorer.score(entry, domain, config.sweep_frames)
+                    if plan.shows_reference(domain):
+                        clean = scorer.scores.get((entry.spec, plan.reference.key)) or {}
+                        scorer.scores[(entry.spec, domain.key)] = {
+                            **(first_frames(clean, config.sweep_frames) or clean),
+                            "domain_key": domain.key, "rows_of": plan.reference.key}
+                    else:
+                        scorer.score(entry, domain, config.sweep_frames)
 
-    timed("tables", tables)
-    timed("sweeps", sweeps)
+    def corruptions() -> None:
+        for domain in plan.corrupted:
+            for entry in available:
+                scorer.score(entry, domain, config.corruption_frames)
+
+    def attacks() -> None:
+        for attack in [None, *config.attacks] if config.attacks else []:  # None: clean
+            for entry in available:
+                scorer.score(entry, plan.attacked, config.attack_frames, attack=attack)
+
+    try:
+        timed("tables", tables)
+        timed("sweeps", sweeps)
+        timed("corruptions", corruptions)
+        timed("attacks", attacks)
+    finally:
+        scorer.close()
     sections = [
         report_sections.rds_tables(plan, scorer.scores),
         report_sections.cross_domain(plan, scorer.scores),
         report_sections.robustness(plan, scorer.scores),
+        report_perturbations.corruptions(plan, scorer.scores),
+        report_perturbations.attacks(plan, scorer.scores),
         timed("pictures", lambda: report_sections.pictures(plan, scorer)),
         report_sections.resources(plan, scorer.scores),
     ]

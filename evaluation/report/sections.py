@@ -2,13 +2,15 @@
 the plan (:class:`dicc.evaluation.report.run.Plan`) and the scores of the runner.
 
 A score is the dict that :class:`dicc.evaluation.report.run.Scorer` stores: ``pooled`` metrics per
-region (``all``, ``noc``), ``runtime``, ``memory``, ``run_max_disp`` and a ``note``. Every
-table reads pooled metrics over all pixels with ground truth (KITTI-devkit style) unless it
-says otherwise.
+region (``all``, ``noc``), per-frame rows (``per_image``), ``runtime``, ``memory``,
+``run_max_disp`` and a ``note``. Every table reads metrics pooled over all pixels with ground
+truth (KITTI-devkit style) unless it says otherwise, each with its 95 % bootstrap interval
+over frames (:mod:`dicc.evaluation.report.cells`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from typing import TYPE_CHECKING, Any
@@ -18,6 +20,7 @@ import numpy as np
 from dicc.errors import UsageError
 from dicc.evaluation import visualize
 from dicc.evaluation.metrics import compute, to_numpy
+from dicc.evaluation.report.cells import cell, difference, interval, pair, paired, runtime
 from dicc.evaluation.report.figures import (
     cost_curves_png,
     marked_image_png,
@@ -25,9 +28,10 @@ from dicc.evaluation.report.figures import (
     pick_probes,
     sweep_png,
 )
-from dicc.evaluation.report.models import Entry
+from dicc.evaluation.report.models import USER_SOURCES, Entry
 from dicc.evaluation.report.render import Grid, Paragraph, Picture, Section, Table
 from dicc.evaluation.runner import infer
+from dicc.evaluation.statistics import RESAMPLES
 from dicc.models.stereo import round_max_disp
 
 if TYPE_CHECKING:
@@ -43,24 +47,16 @@ PAPER_RDS = (
 TRAINED_ON = {"rds": "RDS (random dots)", "photo": "photo texture", "nothing": "nothing (no "
               "learning)", "unknown": "unknown"}
 SWEEP_METRICS = {"epe": "EPE (px)", "bad_3": "bad-3 (%)"}
+WARMUP = 2  # untimed calls before the cells whose runtimes section 6 reports
+CI_NOTE = (f"Cells: value [95 % interval], a percentile bootstrap over frames ({RESAMPLES} "
+           "resamples of the frames with their pixel counts, fixed seed); one frame: no "
+           "interval.")
 # Training statistics that do not change what a frame looks like.
 LAYOUT_FIELDS = ("n", "test_fraction", "seed", "height", "width")
 
 
-def _value(score: dict | None, key: str, region: str = "all") -> float:
-    if score is None:
-        return math.nan
-    value = (score.get("pooled") or {}).get(region, {}).get(key)
-    return math.nan if value is None else float(value)
-
-
 def _num(value: float, digits: int = 2) -> str:
     return f"{value:.{digits}f}" if math.isfinite(value) else "–"
-
-
-def _pair(score: dict | None) -> str:
-    """``EPE / bad-3`` of a score."""
-    return f"{_num(_value(score, 'epe'))} / {_num(_value(score, 'bad_3'), 1)}"
 
 
 def _trained(entry: Entry) -> str:
@@ -107,8 +103,15 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
         "above t pixels. Protocol 1 is the paper's (train on RDS, test on RDS); protocol 2 "
         "trains on rdsgen's context-rich photo texture and tests on RDS without fine-tuning: "
         "a network that matches transfers, one that maps context to disparity does not. SSD "
-        "and SGBM learn nothing and anchor both tables."
+        "and SGBM learn nothing and anchor both tables. The paper's own numbers are in a "
+        "table of their own (measured on its test set, not here)."
     ))
+    section.add(Table(["model", "trained on", "EPE", "bad-1", "bad-2", "bad-3", "frames"],
+                      [[name, where, *(f"{v:.2f}" for v in values), "200"]
+                       for name, where, values in PAPER_RDS],
+                      caption="The paper's Table (quoted, not measured by this report)",
+                      note="From the paper's 'Quantitative Results on RDS dataset'; its test "
+                           "frames are not these, so compare by order of magnitude only."))
     columns = ["model", "trained on", "EPE", "bad-1", "bad-2", "bad-3", "EPE noc",
                "bad-3 noc", "frames"]
     first = [e for e in plan.entries if e.trained_on in ("rds", "nothing")]
@@ -119,22 +122,56 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
         start=1,
     ):
         rows = []
-        if number == 1:
-            rows += [[name, where, *(f"{v:.2f}" for v in values), "", "", "200"]
-                     for name, where, values in PAPER_RDS]
         for entry in entries:
             if not entry.available:
                 rows.append([entry.shown, _trained(entry), "not available", *[""] * 6])
                 continue
             score = scores.get((entry.spec, reference.key))
             rows.append([entry.shown, _trained(entry),
-                         *(_num(_value(score, k)) for k in ("epe", "bad_1", "bad_2", "bad_3")),
-                         _num(_value(score, "epe", "noc")), _num(_value(score, "bad_3", "noc")),
+                         *(cell(score, k) for k in ("epe", "bad_1", "bad_2", "bad_3")),
+                         cell(score, "epe", "noc"), cell(score, "bad_3", "noc"),
                          str((score or {}).get("evaluated", 0))])
-        notes = [_missing_note(entries), _training_mismatch(plan, entries),
-                 _cell_notes(plan, scores, [reference])]
+        notes = [CI_NOTE if number == 1 else "", _missing_note(entries),
+                 _training_mismatch(plan, entries), _cell_notes(plan, scores, [reference])]
         section.add(Table(columns, rows, caption=title, note=" ".join(n for n in notes if n)))
+    section.add(comparison_table(
+        plan, lambda e: scores.get((e.spec, reference.key)),
+        f"Paired comparisons on the same {reference.label} frames", ("epe", "bad_3")))
     return section
+
+
+def compared_entries(plan: Plan) -> list[Entry]:
+    """The models that paired comparisons cover: those trained on RDS (DICC, Baseline3D,
+    regression), SGBM, and users' networks; all available ones if that leaves fewer than 2."""
+    chosen = [e for e in plan.available if e.trained_on == "rds" or e.spec == "sgbm"
+              or e.loaded.source in USER_SOURCES]
+    return chosen if len(chosen) >= 2 else plan.available
+
+
+def comparison_table(plan: Plan, score_of, caption: str, keys: tuple[str, ...],
+                     note: str = "", entries: list[Entry] | None = None) -> Table:
+    """One row per pair (A, B) of ``entries`` (default :func:`compared_entries`): per metric
+    the interval of the paired difference A - B and the verdict (an error metric: lower is
+    better)."""
+    columns = ["A", "B"]
+    for key in keys:
+        columns += [f"{_label(key)} A - B", f"{_label(key)}: which is better"]
+    rows = []
+    for a, b in itertools.combinations(compared_entries(plan) if entries is None else entries, 2):
+        row = [a.shown, b.shown]
+        for key in keys:
+            row += difference(paired(score_of(a), score_of(b), key),
+                              1 if key.startswith("bad") else 2)
+        rows.append(row)
+    return Table(columns, rows, caption=caption, note=" ".join(n for n in (
+        "Both models scored on the same frames; the interval is a bootstrap over frames of "
+        "the difference of the pooled metrics (the frames resampled alike for both). 'A "
+        "better': the whole interval lies below 0 (A's error is lower); 'B better': above 0; "
+        "otherwise no difference at 95 %.", note) if n))
+
+
+def _label(key: str) -> str:
+    return {"epe": "EPE", "bad_3": "bad-3", "mce": "mCE"}.get(key, key)
 
 
 def _training_mismatch(plan: Plan, entries: list[Entry]) -> str:
@@ -169,27 +206,30 @@ def cross_domain(plan: Plan, scores: Scores) -> Section:
         "network keeps the range it was trained with."
     ))
     domains = plan.table_domains
-    rows = []
-    for entry in plan.available:
-        cells = [_pair(scores.get((entry.spec, d.key))) + (" (own)" if _seen(entry, d.key) else "")
-                 for d in domains]
-        rows.append([entry.shown, _trained(entry), *cells])
     described = " ".join(f"{d.label}: {d.note}." for d in domains)
-    notes = ["(own): the model's own training domain.", described,
+    notes = ["(own): the model's own training domain.", CI_NOTE, described,
              _cell_notes(plan, scores, domains), _missing_note(plan.entries)]
-    section.add(Table(["model", "trained on", *(d.label for d in domains)], rows,
-                      caption="EPE (px) / bad-3 (%), all pixels with ground truth, pooled",
-                      note=" ".join(n for n in notes if n)))
+    for key, title, digits in (("epe", "EPE (px)", 2), ("bad_3", "bad-3 (%)", 1)):
+        rows = []
+        for entry in plan.available:
+            cells = [cell(scores.get((entry.spec, d.key)), key, digits=digits)
+                     + (" (own)" if _seen(entry, d.key) else "") for d in domains]
+            rows.append([entry.shown, _trained(entry), *cells])
+        section.add(Table(["model", "trained on", *(d.label for d in domains)], rows,
+                          caption=f"{title}, all pixels with ground truth, pooled",
+                          note=" ".join(n for n in notes if n)))
     keys = ("epe", "rmse", "bad_1", "bad_2", "bad_3", "bad_4", "d1", "a90")
     for domain in plan.real:
         rows = [[entry.shown, _trained(entry),
-                 *(_num(_value(scores.get((entry.spec, domain.key)), k)) for k in keys)]
+                 *(cell(scores.get((entry.spec, domain.key)), k) for k in keys)]
                 for entry in plan.available]
         section.add(Table(
             ["model", "trained on", "EPE", "RMSE", "bad-1", "bad-2", "bad-3", "bad-4", "D1",
              "A90"], rows, caption=f"{domain.label}: {domain.note}",
             note="D1: percent of pixels with error > 3 px and > 5 % of the truth (KITTI); "
-                 "A90: the error that 90 % of the pixels stay within. '–': no ground truth.",
+                 "A90: the error that 90 % of the pixels stay within (the mean of the "
+                 "frames' own A90 where several are pooled). '–': no ground truth. "
+                 + CI_NOTE,
         ))
     return section
 
@@ -214,7 +254,8 @@ def robustness(plan: Plan, scores: Scores) -> Section:
         values = [d.vertical_shift if sweep.field is None else getattr(d.params, sweep.field)
                   for d in domains]
         series = {
-            entry.shown: {key: [_value(scores.get((entry.spec, d.key)), key) for d in domains]
+            entry.shown: {key: [interval(scores.get((entry.spec, d.key)), key).estimate
+                                for d in domains]
                          for key in SWEEP_METRICS}
             for entry in plan.available
         }
@@ -222,11 +263,12 @@ def robustness(plan: Plan, scores: Scores) -> Section:
             png = sweep_png(sweep.title, sweep.axis, values, series, SWEEP_METRICS)
             section.add(Picture(f"sweep-{sweep.key}", png,
                                 f"{sweep.title}: error against {sweep.axis}"))
-        rows = [[entry.shown, *(_pair(scores.get((entry.spec, d.key))) for d in domains)]
+        rows = [[entry.shown, *(pair(scores.get((entry.spec, d.key))) for d in domains)]
                 for entry in plan.available]
         section.add(Table([f"model / {sweep.key}", *(f"{v:g}" for v in values)], rows,
                           caption=f"{sweep.title}: EPE (px) / bad-3 (%)",
-                          note=_cell_notes(plan, scores, domains)))
+                          note=" ".join(n for n in (CI_NOTE, _cell_notes(plan, scores, domains))
+                                        if n)))
     return section
 
 
@@ -241,7 +283,7 @@ def pictures(plan: Plan, scorer: Scorer) -> Section:
     """The paper's figures on the first frame of the RDS test set and of the first real
     domain: left image (probed pixels marked), ground truth, and per model its prediction,
     error and entropy maps; then the post-softmax cost curves at the two probed pixels."""
-    section = Section("4. Pictures")
+    section = Section("5. Pictures")
     section.add(Paragraph(
         "As in the paper's figures. Errors are drawn up to 4 px; entropy of the matching "
         "distribution softmax(-cost) in nats, from 0 (one candidate) to log D' (uniform): "
@@ -314,7 +356,7 @@ def _mib(value) -> str:
 
 def resources(plan: Plan, scores: Scores) -> Section:
     """Parameters, runtime per frame and peak memory, from the table evaluations."""
-    section = Section("5. Parameters, runtime and memory")
+    section = Section("6. Parameters, runtime (warm) and memory")
     domains = [plan.reference, *plan.real[:1]]
     sizes = {}
     for domain in domains:
@@ -322,13 +364,13 @@ def resources(plan: Plan, scores: Scores) -> Section:
                      if key == domain.key and "size" in s), None)
         sizes[domain.key] = "x".join(map(str, size)) if size else "?"
     columns = ["model", "parameters",
-               *(f"ms/frame, {d.label} {sizes[d.key]}" for d in domains),
+               *(f"warm ms/frame, {d.label} {sizes[d.key]}" for d in domains),
                "peak memory (MiB)", "device"]
     rows = []
     for entry in plan.available:
         own = [scores.get((entry.spec, d.key)) for d in domains]
         own = [s if s and "runtime" in s else None for s in own]
-        runtimes = [_num(1e3 * s["runtime"]["median_s"], 1) if s else "–" for s in own]
+        runtimes = [runtime(s).text(1) for s in own]
         memory = [s["memory"] for s in own if s]
         cuda = max((m.get("peak_cuda_allocated_bytes") or 0 for m in memory), default=0)
         rss = max((m.get("peak_rss_bytes") or 0 for m in memory), default=0)
@@ -336,8 +378,10 @@ def resources(plan: Plan, scores: Scores) -> Section:
         rows.append([entry.shown, f"{entry.parameters:,}", *runtimes, peak,
                      str(entry.loaded.device)])
     section.add(Table(columns, rows, note=(
-        "Runtime: median of the model call alone over the table's frames, after one warm-up "
-        "call, inputs already on the device (as dicc eval measures it). Peak memory: CUDA "
+        "Runtime, measured warm: the mean of the model call alone over the table's frames "
+        f"[95 % bootstrap interval], after {WARMUP} untimed warm-up calls on the first frame, "
+        "inputs "
+        "already on the device (as dicc eval measures it). Peak memory: CUDA "
         "allocations on a GPU; on the CPU the resident set of the whole process during the "
         "evaluation (it includes Python, torch and the data), so compare models by its "
         "differences. Timings from a busy machine are indicative only."
@@ -368,9 +412,22 @@ def preamble(plan: Plan, env: dict[str, Any], seconds: float, timings: dict[str,
     settings = [
         ("models", " ".join(config.models) or "default: every shipped checkpoint + ssd + sgbm"),
         ("RDS test set", plan.reference.note),
-        ("frames per table domain", str(config.frames)),
+        ("frames of the protocol test set", f"{config.frames} (the intervals are over "
+                                            "frames: fewer frames, wider intervals)"),
+        ("frames per other table domain", str(config.domain_frames)),
         ("frames per sweep point, points per axis",
          f"{config.sweep_frames}, {config.sweep_points}"),
+        ("corruptions (frames, severities)",
+         f"{' '.join(config.corruptions)} ({config.corruption_frames} frames, severities "
+         f"{' '.join(map(str, config.severities))}, both views and the left view)"
+         if plan.corrupted else "none"),
+        ("attacks (frames, eps in 1/255, PGD steps)",
+         f"FGSM and PGD ({config.attack_frames} frames, eps "
+         f"{' '.join(f'{e:g}' for e in config.eps)}, {config.pgd_steps} steps, on "
+         f"{' and '.join(config.attack_views)}; {plan.attacked.note})"
+         if config.attacks else "none"),
+        ("confidence intervals", f"95 %, percentile bootstrap over frames, {RESAMPLES} "
+                                 "resamples, fixed seed"),
         ("generated frame size", f"{plan.base.height}x{plan.base.width}"),
         ("real pairs downscaled by", str(config.real_scale)),
         ("extra benchmarks", " ".join(config.data) or "none"),

@@ -4,6 +4,7 @@ resume, the pieces it is built from, bad input, and a headless-Chromium renderin
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import io
 import json
@@ -21,6 +22,7 @@ from PIL import Image
 import dicc
 from dicc.cli import main
 from dicc.datasets import RDSDataset
+from dicc.evaluation.report.cells import interval
 from dicc.evaluation.report.domains import SWEEPS, Downscaled, sweep_values
 from dicc.evaluation.report.figures import matching_distribution, pick_probes
 from dicc.evaluation.report.render import Document, Paragraph, Section, Table, to_html
@@ -31,9 +33,13 @@ from rdsgen import RDSParams
 from rdsgen.generate import write_dataset
 
 SECTIONS = ("1. Random-dot stereograms", "2. Cross-domain", "3. Robustness sweeps",
-            "4. Pictures", "5. Parameters, runtime and memory")
+            "4a. Common corruptions", "4b. Gradient attacks", "5. Pictures",
+            "6. Parameters, runtime (warm) and memory")
 TINY = RDSParams(height=64, width=96, max_disp=12.0, min_disp=2.0, max_objects=2)
 DATA_URI = re.compile(r"data:image/png;base64,[A-Za-z0-9+/=]+")
+# The tables' CSV and LaTeX files, carried by the page as download links.
+TABLE_LINK = re.compile(r'<a download="[^"]+" href="data:(text/csv|application/x-tex);base64,'
+                        r'[A-Za-z0-9+/=]+">')
 
 
 def _tiny_checkpoint(folder: Path) -> Path:
@@ -79,7 +85,8 @@ def report(tmp_path_factory, unshipped_in_module):
     argv = ["report", "--quick", "--out", str(out), "--cache", str(root / "cache"),
             "--models", "ssd", "sgbm", str(checkpoint), unshipped_in_module, USER_SPEC,
             "--model-label", f"{USER_SPEC}=Blocks (user)", "--trained-on", f"{USER_SPEC}=nothing",
-            "--frames", "1", "--sweep-frames", "1", "--sweep-points", "2", "--real-scale", "8",
+            "--frames", "5", "--sweep-frames", "1", "--sweep-points", "2", "--real-scale", "8",
+            "--corruptions", "gaussian_noise", "--corruption-frames", "2", "--attack-frames", "1",
             # One thread: on a shared 2-core machine a second one mostly waits.
             "--threads", "1"]
     try:
@@ -128,7 +135,8 @@ def test_html_refers_to_nothing_outside_itself(report):
     page = (report["out"] / "report.html").read_text()
     sources = re.findall(r'src="([^"]*)"', page)
     assert sources and all(s.startswith("data:image/png;base64,") for s in sources)
-    rest = DATA_URI.sub("", page)
+    assert len(TABLE_LINK.findall(page)) == 2 * page.count("<table>")
+    rest = TABLE_LINK.sub("", DATA_URI.sub("", page))
     for needle in ("http", "href=", "url(", "@import", "<script", "<link"):
         assert needle not in rest
 
@@ -138,21 +146,114 @@ def test_tables_hold_what_dicc_eval_measures(report):
     cache_files = list(report["cache"].glob("rds-*.h5"))
     reference = next(p for p in cache_files
                      if RDSDataset(p, split="train").params == {
-                         **TINY.to_dict(), "n": 1, "test_fraction": 0.0, "seed": 1000})
-    result = run_eval(EvalConfig(model="ssd", data=str(reference), split="train", limit=1))
+                         **TINY.to_dict(), "n": 5, "test_fraction": 0.0, "seed": 1000})
+    result = run_eval(EvalConfig(model="ssd", data=str(reference), split="train", limit=5))
     ours = _score(report, "ssd", "rds")["pooled"]["all"]
     assert ours["epe"] == pytest.approx(result.pooled["all"]["epe"], rel=1e-9)
     assert ours["bad_3"] == pytest.approx(result.pooled["all"]["bad_3"], rel=1e-9)
     markdown = (report["out"] / "report.md").read_text()
-    assert f"| ssd | nothing (no learning) | {ours['epe']:.2f} |" in markdown
+    assert f"| ssd | nothing (no learning) | {ours['epe']:.2f} [" in markdown
+
+
+CELL = re.compile(r"(\d+\.\d+) \[(\d+\.\d+), (\d+\.\d+)\]")
+
+
+def _section(markdown: str, title: str) -> str:
+    return markdown.split(f"## {title}")[1].split("\n## ")[0]
+
+
+def test_table_cells_carry_intervals_that_hold_the_value(report):
+    markdown = (report["out"] / "report.md").read_text()
+    protocol = _section(markdown, "1.").split("**Protocol 1")[1].split("**Protocol 2")[0]
+    ssd = next(line for line in protocol.splitlines() if line.startswith("| ssd |"))
+    cells = CELL.findall(ssd)
+    assert len(cells) == 6  # EPE, bad-1/2/3, EPE noc, bad-3 noc
+    for value, low, high in cells:
+        assert float(low) <= float(value) <= float(high)
+    # The interval is over the 5 frames: wider than nothing, and the estimate is the pooled one.
+    epe = _score(report, "ssd", "rds")["pooled"]["all"]["epe"]
+    assert cells[0][0] == f"{epe:.2f}" and float(cells[0][2]) > float(cells[0][1])
+
+
+def test_the_papers_rows_stand_in_their_own_table(report):
+    section = _section((report["out"] / "report.md").read_text(), "1.")
+    paper, measured = section.split("**Protocol 1")
+    assert "DICC (paper)" in paper and "51.21" in paper
+    assert "(paper)" not in measured and "51.21" not in measured
+
+
+def test_results_files_keep_per_frame_metrics(report):
+    files = list((report["out"] / "results").glob("*.json"))
+    assert files
+    for path in files:
+        stored = json.loads(path.read_text())
+        if stored.get("not_attackable"):  # stored so that --resume does not try again
+            assert stored["model_spec"] in ("sgbm", USER_SPEC) and "@" in stored["domain_key"]
+            continue
+        rows = stored["per_image"]
+        assert len(rows) == stored["evaluated"] >= 1
+        assert {"epe", "bad_3"} <= set(rows[0]["metrics"]["all"]) and rows[0]["pixels"]["all"] >= 0
+
+
+def test_tables_are_also_csv_and_booktabs_latex_files_linked_from_the_markdown(report):
+    out = report["out"]
+    markdown = (out / "report.md").read_text()
+    links = re.findall(r"\[CSV\]\((report_files/[^)]+\.csv)\), "
+                       r"\[LaTeX\]\((report_files/[^)]+\.tex)\)", markdown)
+    # One pair per table (picture grids are tables of class "grid" in the page).
+    assert len(links) == (out / "report.html").read_text().count("<table>") > 10
+    for csv_link, tex_link in links:
+        rows = list(csv.reader(io.StringIO((out / csv_link).read_text())))
+        assert len(rows) >= 2 and len({len(r) for r in rows}) == 1
+        tex = (out / tex_link).read_text()
+        assert tex.count("\\toprule") == tex.count("\\midrule") == tex.count("\\bottomrule") == 1
+        body = tex.split("\\begin{tabular}")[1]
+        # Underscores and percent signs are escaped: nothing LaTeX would misread.
+        assert re.search(r"(?<!\\)[_%]", body) is None
+    protocol = next(t for c, t in links if "protocol-1" in c)
+    assert "ssd & nothing (no learning) & " in (out / protocol).read_text()
+
+
+def test_corruption_and_attack_sections_show_every_model(report):
+    markdown = (report["out"] / "report.md").read_text()
+    corruptions, attacks = _section(markdown, "4a."), _section(markdown, "4b.")
+    for name in ("ssd", "sgbm", report["checkpoint"], "Blocks (user)"):
+        assert f"| {name} |" in corruptions and f"| {name} |" in attacks
+    sgbm = next(line for line in corruptions.splitlines() if line.startswith("| sgbm |"))
+    assert "| 1.00 [1.00, 1.00] |" in sgbm  # the reference of the mCE
+    for name in ("sgbm", "Blocks (user)"):  # OpenCV; argmin outside autograd
+        row = next(line for line in attacks.splitlines() if line.startswith(f"| {name} |"))
+        assert "not attackable by gradient" in row
+    assert "report_files/corruption-noise.png" in corruptions
+    assert "report_files/attacks-epe.png" in attacks
+    # A corrupted view changes the errors it claims to: noise at severity 3 hurts SGBM.
+    clean = _score(report, "sgbm", "rds")["per_image"][:2]
+    noisy = _score(report, "sgbm", "gaussian_noise-3-both")["per_image"]
+    assert [r["frame"] for r in noisy] == [r["frame"] for r in clean]
+    assert sum(r["metrics"]["all"]["bad_3"] for r in noisy) > sum(
+        r["metrics"]["all"]["bad_3"] for r in clean)
+
+
+def test_paired_comparisons_cover_rds_models_sgbm_and_the_users_network(report):
+    section = _section((report["out"] / "report.md").read_text(), "1.")
+    table = section.split("**Paired comparisons")[1]
+    pairs = {tuple(line.split(" | ")[:2]) for line in table.splitlines() if line.startswith("| ")}
+    tiny = report["checkpoint"]
+    assert {("| sgbm", tiny), ("| sgbm", "Blocks (user)"), (f"| {tiny}", "Blocks (user)")} <= pairs
+    assert not any("ssd" in pair for pair in pairs)  # SSD learns nothing: not compared
+    verdicts = {"A better", "B better", "no difference at 95 %"}
+    assert any(verdict in table for verdict in verdicts)
 
 
 def test_sweeps_change_the_data_they_claim_to(report):
     """Matching fails on anti-correlated dots and on a misaligned right view."""
     for clean, broken in (("correlation=1", "correlation=-1"), ("vertical=0", "vertical=3")):
         for model in ("ssd", "sgbm"):
-            before = _score(report, model, clean)["pooled"]["all"]["bad_3"]
-            after = _score(report, model, broken)["pooled"]["all"]["bad_3"]
+            # The unchanged end of a sweep is the protocol test set's first frame(s), not
+            # scored again.
+            assert _score(report, model, clean)["rows_of"] == "rds"
+            before = interval(_score(report, model, clean), "bad_3").estimate
+            after = interval(_score(report, model, broken), "bad_3").estimate
             assert after > before + 10, (model, clean, before, broken, after)
 
 
@@ -255,6 +356,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     _fails(capsys, [*base, "--models", "ssd", "--height", "20"], "--height")
     _fails(capsys, [*base, "--models", "ssd", "--width", "64"], "--width")
     _fails(capsys, [*base, "--models", "ssd", "--threads", "-1"], "--threads")
+    _fails(capsys, [*base, "--models", "ssd", "--corruptions", "nosuchblur"], "nosuchblur")
+    _fails(capsys, [*base, "--models", "ssd", "--severities", "6"], "severity")
+    _fails(capsys, [*base, "--models", "ssd", "--eps", "0"], "--eps")
+    _fails(capsys, [*base, "--models", "ssd", "--attack-frames", "-1"], "--attack-frames")
     _fails(capsys, [*base, "--models", "ssd", "--rds", str(tmp_path / "none.h5")], "none.h5")
     empty = tmp_path / "empty.h5"
     write_dataset(RDSParams(n=2, test_fraction=0.0, height=64, width=96, max_disp=12.0), empty)

@@ -1,0 +1,265 @@
+"""Section 4 of ``dicc report``: common corruptions and gradient attacks on the protocol test
+set, for every model of the report (a user's ``--model`` included).
+
+Corruptions (:mod:`dicc.evaluation.corruptions`): per model the mean corruption error (mCE,
+Hendrycks & Dietterich) on bad-3 relative to SGBM, for both views corrupted and for the left
+view only, each with its bootstrap interval over frames; a curve per corruption family (bad-3
+against severity); paired comparisons of the models' mCE on the same frames. Attacks
+(:mod:`dicc.evaluation.attacks`): EPE against the L-inf budget for FGSM and PGD, on one view
+and on both. The report runs a subset (its settings say which); ``dicc robustness`` runs the
+full sweep.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from dicc.evaluation.attacks import AttackConfig
+from dicc.evaluation.corruptions import FAMILIES
+from dicc.evaluation.report.cells import cell, difference, first_frames, frame_values, interval
+from dicc.evaluation.report.figures import sweep_png
+from dicc.evaluation.report.models import Entry
+from dicc.evaluation.report.render import Paragraph, Picture, Section, Table
+from dicc.evaluation.report.sections import CI_NOTE, compared_entries, comparison_table
+from dicc.evaluation.statistics import (
+    BETTER,
+    NO_VALUE,
+    WORSE,
+    Interval,
+    compare_mce,
+    mce_interval,
+)
+
+if TYPE_CHECKING:
+    from dicc.evaluation.report.run import Plan
+
+Scores = dict[tuple[str, str], dict[str, Any]]
+REFERENCE = "sgbm"  # the mCE's reference model
+METRIC = "bad_3"  # the corruption error: bad-3 pooled over pixels (percent)
+VIEW_TEXT = {"both": "both views", "left": "left view only", "right": "right view only"}
+NOT_ATTACKABLE = "not attackable by gradient"
+
+# (errors, pixels): per-frame bad-3 and scored pixels, (corruptions, severities, frames)
+Grid = tuple[np.ndarray, np.ndarray]
+
+
+def _clean(plan: Plan, scores: Scores, entry: Entry, frames: int) -> dict | None:
+    return first_frames(scores.get((entry.spec, plan.reference.key)), frames)
+
+
+# ---------------------------------------------------------------------------- corruptions
+
+
+def _grid(plan: Plan, scores: Scores, entry: Entry, views: str,
+          corruptions: tuple[str, ...]) -> Grid | None:
+    """The (C, S, N) per-frame errors of ``entry`` under ``corruptions`` x the report's
+    severities on ``views``; None when a cell is missing or failed."""
+    errors, pixels = [], []
+    for name in corruptions:
+        row_e, row_p = [], []
+        for severity in plan.config.severities:
+            score = scores.get((entry.spec, f"{name}-{severity}-{views}"))
+            values, counts = frame_values(score, METRIC)
+            if not values.size:
+                return None
+            row_e.append(values)
+            row_p.append(counts)
+        errors.append(row_e)
+        pixels.append(row_p)
+    return np.asarray(errors), np.asarray(pixels)
+
+
+def _mce(own: Grid | None, reference: Grid | None) -> Interval:
+    return NO_VALUE if own is None or reference is None else mce_interval(*own, *reference)
+
+
+def _reference(plan: Plan) -> Entry | None:
+    return next((e for e in plan.available if e.spec == REFERENCE), None)
+
+
+def corruptions(plan: Plan, scores: Scores) -> Section:
+    """mCE per model and views, CE per corruption, curves per family, paired comparisons."""
+    config = plan.config
+    section = Section("4a. Common corruptions")
+    if not plan.corrupted:
+        return section.add(Paragraph("Left out (--corruption-frames 0)."))
+    names = config.corruptions
+    views = tuple(dict.fromkeys(d.views for d in plan.corrupted))
+    frames = config.corruption_frames
+    section.add(Paragraph(
+        f"The first {frames} frame(s) of the protocol test set ({plan.reference.label}) under "
+        f"{len(names)} common corruption(s) of Hendrycks & Dietterich ("
+        + ", ".join(f"{n} ({FAMILIES[n]})" for n in names)
+        + f") at severities {', '.join(map(str, config.severities))}, on "
+        + " and on ".join(VIEW_TEXT[v] for v in views)
+        + ": a subset chosen to keep the report within minutes; `dicc robustness` runs all "
+        "19 corruptions at severities 1-5. The corruption error CE of a model is, per "
+        "corruption, the sum over severities of its bad-3 (pooled over pixels) divided by "
+        "the same sum for SGBM; mCE is the mean CE over the corruptions (SGBM = 1; below 1: "
+        "more robust than SGBM). The same frames carry the same corruption draw for every "
+        "model."
+    ))
+    reference = _reference(plan)
+    grids = {(e.spec, v): _grid(plan, scores, e, v, names) for e in plan.available for v in views}
+    missing = "" if reference else "SGBM is not among the models: no mCE (add --models sgbm)."
+    columns = ["model", *(f"mCE, {VIEW_TEXT[v]}" for v in views)]
+    if len(views) == 2:
+        columns += [f"mCE {views[0]} - {views[1]}", "which hurts more"]
+    columns += [f"CE {n}, {VIEW_TEXT[views[0]]}" for n in names]
+    rows = []
+    for entry in plan.available:
+        ref = {v: grids.get((reference.spec, v)) if reference else None for v in views}
+        row = [entry.shown, *(_mce(grids[(entry.spec, v)], ref[v]).text() for v in views)]
+        if len(views) == 2:
+            row += _view_difference(grids[(entry.spec, views[0])],
+                                    grids[(entry.spec, views[1])], ref[views[0]], ref[views[1]])
+        for index, _ in enumerate(names):
+            own, base = grids[(entry.spec, views[0])], ref[views[0]]
+            row.append(_mce(None if own is None else _pick(own, index),
+                            None if base is None else _pick(base, index)).text())
+        rows.append(row)
+    section.add(Table(columns, rows, caption="Mean corruption error on bad-3 (SGBM = 1)",
+                      note=" ".join(n for n in (CI_NOTE, missing, _failures(plan, scores))
+                                    if n)))
+    section.blocks += _family_curves(plan, scores, views, frames)
+    if reference:
+        section.add(_mce_comparisons(plan, grids, views[0], reference))
+    return section
+
+
+def _pick(grid: Grid, index: int) -> Grid:
+    return grid[0][index:index + 1], grid[1][index:index + 1]
+
+
+def _view_difference(first: Grid | None, second: Grid | None, ref_first: Grid | None,
+                     ref_second: Grid | None) -> list[str]:
+    """mCE under the first views minus under the second (each against SGBM under the same
+    views), paired over the frames, and which views hurt more."""
+    if any(grid is None for grid in (first, second, ref_first, ref_second)):
+        return ["–", "–"]
+    result = compare_mce(first, second, ref_first, ref_second)
+    verdict = {BETTER: "the one view", WORSE: "both views"}.get(result.verdict, result.verdict)
+    return [result.difference.text(), verdict]
+
+
+def _family_curves(plan: Plan, scores: Scores, views: tuple[str, ...], frames: int) -> list:
+    """One picture per family: bad-3 (mean of the family's corruptions) against severity,
+    0 being the clean frames, one panel per views."""
+    blocks = []
+    severities = (0, *plan.config.severities)
+    for family in dict.fromkeys(FAMILIES[n] for n in plan.config.corruptions):
+        members = [n for n in plan.config.corruptions if FAMILIES[n] == family]
+        series = {}
+        for entry in plan.available:
+            clean = interval(_clean(plan, scores, entry, frames), METRIC).estimate
+            series[entry.shown] = {
+                v: [clean, *(float(np.nanmean([
+                    interval(scores.get((entry.spec, f"{n}-{s}-{v}")), METRIC).estimate
+                    for n in members])) for s in plan.config.severities)]
+                for v in views}
+        if series:
+            png = sweep_png(f"{family} ({', '.join(members)})", "severity (0: clean)",
+                            severities, series, {v: f"bad-3 (%), {VIEW_TEXT[v]}" for v in views})
+            blocks.append(Picture(f"corruption-{family}", png,
+                                  f"{family} corruptions: bad-3 against severity"))
+    return blocks
+
+
+def _mce_comparisons(plan: Plan, grids: dict, views: str, reference: Entry) -> Table:
+    rows = []
+    ref = grids.get((reference.spec, views))
+    for a, b in itertools.combinations(compared_entries(plan), 2):
+        first, second = grids.get((a.spec, views)), grids.get((b.spec, views))
+        comparison = None if None in (first, second, ref) else compare_mce(first, second, ref)
+        rows.append([a.shown, b.shown, *difference(comparison)])
+    return Table(["A", "B", f"mCE A - B ({VIEW_TEXT[views]})", "which is more robust"], rows,
+                 caption="Paired comparisons of the mean corruption error",
+                 note="Both models on the same corrupted frames; the frames are resampled "
+                      "alike for both (and for SGBM). 'A better': A's mCE is lower at 95 %.")
+
+
+def _failures(plan: Plan, scores: Scores) -> str:
+    notes = []
+    for domain in plan.corrupted:
+        for entry in plan.available:
+            failed = (scores.get((entry.spec, domain.key)) or {}).get("failed")
+            if failed:
+                notes.append(f"{entry.shown} on {domain.label}: {failed}.")
+    return " ".join(notes)
+
+
+# ---------------------------------------------------------------------------- attacks
+
+
+def attack_key(domain_key: str, attack: AttackConfig) -> str:
+    """The cell key of the frames of ``domain_key`` under ``attack``."""
+    return f"{domain_key}@{attack.method}-{attack.eps * 255:g}-{attack.views}"
+
+
+def attacks(plan: Plan, scores: Scores) -> Section:
+    """EPE against eps per model, FGSM and PGD, one view and both, with intervals."""
+    config = plan.config
+    section = Section("4b. Gradient attacks")
+    chosen = config.attacks
+    if not chosen:
+        return section.add(Paragraph("Left out (--attack-frames 0)."))
+    budgets = sorted({a.eps for a in chosen})
+    views = tuple(dict.fromkeys(a.views for a in chosen))
+    methods = tuple(dict.fromkeys(a.method for a in chosen))
+    pgd = next((a for a in chosen if a.method == "pgd"), None)
+    steps = (f"; PGD: {pgd.steps} steps of eps/4 from a random start in the ball"
+             if pgd else "")
+    section.add(Paragraph(
+        f"On {plan.attacked.note}: a gradient step costs about three forward passes, so the "
+        "attacks run on smaller frames than the tables. Each view perturbed within an "
+        "L-inf ball of radius eps (in 1/255 of the image "
+        f"range: {', '.join(f'{e * 255:g}' for e in budgets)}) to raise the end-point error "
+        f"against the ground truth (white-box, per frame){steps}; attacked: "
+        + " or ".join(VIEW_TEXT[v] for v in views)
+        + ". A subset of `dicc robustness`'s sweep. Models whose output does not flow "
+        "through autograd (SGBM: OpenCV) are not attackable by gradient; SSD is (its "
+        "soft-argmin projection is differentiable). eps 0 is the clean frames."
+    ))
+    columns, rows = ["model", "clean EPE"], []
+    order = [(m, v, e) for v in views for m in methods for e in budgets]
+    columns += [f"{m.upper()} {e * 255:g}/255, {VIEW_TEXT[v]}" for m, v, e in order]
+    lookup = {(a.method, a.views, a.eps): a for a in chosen}
+    series = {}
+    for entry in plan.available:
+        clean = scores.get((entry.spec, plan.attacked.key))
+        cells = [scores.get((entry.spec, attack_key(plan.attacked.key, lookup[o])))
+                 for o in order]
+        if any((c or {}).get("not_attackable") for c in cells):
+            rows.append([entry.shown, cell(clean, "epe"), *[NOT_ATTACKABLE] * len(order)])
+            continue
+        rows.append([entry.shown, cell(clean, "epe"), *(cell(c, "epe") for c in cells)])
+        series[entry.shown] = {
+            (m, v): [interval(clean, "epe").estimate, *(interval(scores.get(
+                (entry.spec, attack_key(plan.attacked.key, lookup[(m, v, e)]))), "epe").estimate
+                for e in budgets)]
+            for v in views for m in methods}
+    failures = [f"{entry.shown} under {key.split('@')[1]}: {score['failed']}."
+                for (spec, key), score in scores.items() if "@" in key and score.get("failed")
+                and not score.get("not_attackable")
+                for entry in plan.available if entry.spec == spec]
+    section.add(Table(columns, rows, caption="EPE (px) under attack",
+                      note=" ".join([CI_NOTE, *failures])))
+    if series:
+        panels = {(m, v): f"EPE (px), {m.upper()}, {VIEW_TEXT[v]}" for v in views for m in methods}
+        png = sweep_png("Attacks", "eps (1/255)", [0, *(e * 255 for e in budgets)], series,
+                        panels)
+        section.add(Picture("attacks-epe", png, "EPE against the attack budget eps"))
+    strongest = max(chosen, key=lambda a: (a.method == "pgd", a.eps, a.views == "both"))
+    key = attack_key(plan.attacked.key, strongest)
+    attacked = [e for e in compared_entries(plan) if e.shown in series]
+    if len(attacked) < 2:
+        return section
+    section.add(comparison_table(
+        plan, lambda e: scores.get((e.spec, key)),
+        f"Paired comparisons under {strongest.method.upper()} {strongest.eps * 255:g}/255 on "
+        f"{VIEW_TEXT[strongest.views]}", ("epe",), entries=attacked,
+        note=f"Models {NOT_ATTACKABLE} are left out."))
+    return section
