@@ -304,13 +304,13 @@ def compile_engine(model: nn.Module, engine: str = "torch", precision: str = "fp
     if engine == "compile":
         return CompiledEngine(model, precision)
     if getattr(model, "cpu_only", False) or not any(True for _ in model.parameters()):
-        raise UsageError(f"engine {engine} exports a torch network with weights; "
-                         f"{getattr(model, 'config', type(model).__name__)!s:.60} has none: "
-                         "use --engine torch")
+        name = getattr(getattr(model, "config", None), "name", type(model).__name__)
+        raise UsageError(f"engine {engine} exports a torch network with weights; {name} has "
+                         "none: use --engine torch")
     for package in _packages(engine, precision):
         _optional(package)  # a broken install fails here, before the minutes of exporting
     source = fastest_options(copy.deepcopy(model)).float()
-    if hasattr(source.config, "matching_impl"):
+    if hasattr(getattr(source, "config", None), "matching_impl"):
         # The folded copy of ``fast`` is Python bookkeeping the exporter cannot trace; split
         # runs the same first-layer trick and the graph runtimes fold batch norm themselves.
         source.matching_impl = "split"

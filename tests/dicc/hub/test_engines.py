@@ -116,7 +116,7 @@ def test_unknown_engines_precisions_and_missing_packages_are_one_line(monkeypatc
     check_engine("openvino", "bf16")  # NNCF only quantizes
     with pytest.raises(UsageError, match=r"needs the Python package nncf.*" + INSTALL[:12]):
         check_engine("openvino", "int8")
-    with pytest.raises(UsageError, match="has none: use --engine torch"):
+    with pytest.raises(UsageError, match="sgbm has none: use --engine torch"):
         compile_engine(dicc.build_model("sgbm"), "onnxruntime")
 
 
