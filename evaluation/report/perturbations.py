@@ -53,14 +53,14 @@ def _clean(plan: Plan, scores: Scores, entry: Entry, frames: int) -> dict | None
 # ---------------------------------------------------------------------------- corruptions
 
 
-def _grid(plan: Plan, scores: Scores, entry: Entry, views: str,
-          corruptions: tuple[str, ...]) -> Grid | None:
-    """The (C, S, N) per-frame errors of ``entry`` under ``corruptions`` x the report's
-    severities on ``views``; None when a cell is missing or failed."""
+def _grid(scores: Scores, entry: Entry, views: str, corruptions: tuple[str, ...],
+          severities: tuple[int, ...]) -> Grid | None:
+    """The (C, S, N) per-frame errors of ``entry`` under ``corruptions`` x ``severities``
+    on ``views``; None when a cell is missing or failed."""
     errors, pixels = [], []
     for name in corruptions:
         row_e, row_p = [], []
-        for severity in plan.config.severities:
+        for severity in severities:
             score = scores.get((entry.spec, f"{name}-{severity}-{views}"))
             values, counts = frame_values(score, METRIC)
             if not values.size:
@@ -93,8 +93,9 @@ def corruptions(plan: Plan, scores: Scores) -> Section:
         f"The first {frames} frame(s) of the protocol test set ({plan.reference.label}) under "
         f"{len(names)} common corruption(s) of Hendrycks & Dietterich ("
         + ", ".join(f"{n} ({FAMILIES[n]})" for n in names)
-        + f") at severities {', '.join(map(str, config.severities))}, on "
-        + " and on ".join(VIEW_TEXT[v] for v in views)
+        + f") at severities {', '.join(map(str, config.severities))} on both views, and at "
+        f"severity {max(config.severities)} also on "
+        + " and on ".join(VIEW_TEXT[v] for v in views if v != "both")
         + ": a subset chosen to keep the report within minutes; `dicc robustness` runs all "
         "19 corruptions at severities 1-5. The corruption error CE of a model is, per "
         "corruption, the sum over severities of its bad-3 (pooled over pixels) divided by "
@@ -103,30 +104,38 @@ def corruptions(plan: Plan, scores: Scores) -> Section:
         "model."
     ))
     reference = _reference(plan)
-    grids = {(e.spec, v): _grid(plan, scores, e, v, names) for e in plan.available for v in views}
+    top = max(config.severities)
+    specs = [e.spec for e in plan.available]
+    grids = {spec: _grid(scores, e, "both", names, config.severities)
+             for spec, e in zip(specs, plan.available, strict=True)}
+    tops = {(e.spec, v): _grid(scores, e, v, names, (top,)) for e in plan.available
+            for v in views}
     missing = "" if reference else "SGBM is not among the models: no mCE (add --models sgbm)."
-    columns = ["model", *(f"mCE, {VIEW_TEXT[v]}" for v in views)]
+    columns = ["model", "mCE, both views", *(f"mCE at severity {top}, {VIEW_TEXT[v]}"
+                                             for v in views)]
     if len(views) == 2:
-        columns += [f"mCE {views[0]} - {views[1]}", "which hurts more"]
-    columns += [f"CE {n}, {VIEW_TEXT[views[0]]}" for n in names]
+        columns += [f"severity {top}: {views[0]} - {views[1]}", "which hurts more"]
+    columns += [f"CE {n}, both views" for n in names]
     rows = []
     for entry in plan.available:
-        ref = {v: grids.get((reference.spec, v)) if reference else None for v in views}
-        row = [entry.shown, *(_mce(grids[(entry.spec, v)], ref[v]).text() for v in views)]
+        ref = grids.get(reference.spec) if reference else None
+        ref_top = {v: tops.get((reference.spec, v)) if reference else None for v in views}
+        row = [entry.shown, _mce(grids[entry.spec], ref).text(),
+               *(_mce(tops[(entry.spec, v)], ref_top[v]).text() for v in views)]
         if len(views) == 2:
-            row += _view_difference(grids[(entry.spec, views[0])],
-                                    grids[(entry.spec, views[1])], ref[views[0]], ref[views[1]])
-        for index, _ in enumerate(names):
-            own, base = grids[(entry.spec, views[0])], ref[views[0]]
-            row.append(_mce(None if own is None else _pick(own, index),
-                            None if base is None else _pick(base, index)).text())
+            row += _view_difference(tops[(entry.spec, views[0])], tops[(entry.spec, views[1])],
+                                    ref_top[views[0]], ref_top[views[1]])
+        own = grids[entry.spec]
+        row += [_mce(None if own is None else _pick(own, index),
+                     None if ref is None else _pick(ref, index)).text()
+                for index, _ in enumerate(names)]
         rows.append(row)
     section.add(Table(columns, rows, caption="Mean corruption error on bad-3 (SGBM = 1)",
                       note=" ".join(n for n in (CI_NOTE, missing, _failures(plan, scores))
                                     if n)))
     section.blocks += _family_curves(plan, scores, views, frames)
     if reference:
-        section.add(_mce_comparisons(plan, grids, views[0], reference))
+        section.add(_mce_comparisons(plan, grids, reference))
     return section
 
 
@@ -155,10 +164,10 @@ def _family_curves(plan: Plan, scores: Scores, views: tuple[str, ...], frames: i
         series = {}
         for entry in plan.available:
             clean = interval(_clean(plan, scores, entry, frames), METRIC).estimate
+            # A severity not run on these views (one view: the highest only) stays NaN.
             series[entry.shown] = {
-                v: [clean, *(float(np.nanmean([
-                    interval(scores.get((entry.spec, f"{n}-{s}-{v}")), METRIC).estimate
-                    for n in members])) for s in plan.config.severities)]
+                v: [clean, *(_family_error(scores, entry, members, s, v)
+                             for s in plan.config.severities)]
                 for v in views}
         if series:
             png = sweep_png(f"{family} ({', '.join(members)})", "severity (0: clean)",
@@ -168,14 +177,24 @@ def _family_curves(plan: Plan, scores: Scores, views: tuple[str, ...], frames: i
     return blocks
 
 
-def _mce_comparisons(plan: Plan, grids: dict, views: str, reference: Entry) -> Table:
+def _family_error(scores: Scores, entry: Entry, members: list[str], severity: int,
+                  views: str) -> float:
+    """bad-3 of ``entry`` averaged over the corruptions ``members`` (NaN where not run)."""
+    values = [interval(scores.get((entry.spec, f"{n}-{severity}-{views}")), METRIC).estimate
+              for n in members]
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def _mce_comparisons(plan: Plan, grids: dict, reference: Entry) -> Table:
     rows = []
-    ref = grids.get((reference.spec, views))
+    ref = grids.get(reference.spec)
     for a, b in itertools.combinations(compared_entries(plan), 2):
-        first, second = grids.get((a.spec, views)), grids.get((b.spec, views))
-        comparison = None if None in (first, second, ref) else compare_mce(first, second, ref)
+        first, second = grids.get(a.spec), grids.get(b.spec)
+        missing = any(grid is None for grid in (first, second, ref))
+        comparison = None if missing else compare_mce(first, second, ref)
         rows.append([a.shown, b.shown, *difference(comparison)])
-    return Table(["A", "B", f"mCE A - B ({VIEW_TEXT[views]})", "which is more robust"], rows,
+    return Table(["A", "B", "mCE A - B (both views)", "which is more robust"], rows,
                  caption="Paired comparisons of the mean corruption error",
                  note="Both models on the same corrupted frames; the frames are resampled "
                       "alike for both (and for SGBM). 'A better': A's mCE is lower at 95 %.")
@@ -224,9 +243,9 @@ def attacks(plan: Plan, scores: Scores) -> Section:
         "soft-argmin projection is differentiable). eps 0 is the clean frames."
     ))
     columns, rows = ["model", "clean EPE"], []
-    order = [(m, v, e) for v in views for m in methods for e in budgets]
-    columns += [f"{m.upper()} {e * 255:g}/255, {VIEW_TEXT[v]}" for m, v, e in order]
     lookup = {(a.method, a.views, a.eps): a for a in chosen}
+    order = [(m, v, e) for v in views for m in methods for e in budgets if (m, v, e) in lookup]
+    columns += [f"{m.upper()} {e * 255:g}/255, {VIEW_TEXT[v]}" for m, v, e in order]
     series = {}
     for entry in plan.available:
         clean = scores.get((entry.spec, plan.attacked.key))
@@ -236,10 +255,10 @@ def attacks(plan: Plan, scores: Scores) -> Section:
             rows.append([entry.shown, cell(clean, "epe"), *[NOT_ATTACKABLE] * len(order)])
             continue
         rows.append([entry.shown, cell(clean, "epe"), *(cell(c, "epe") for c in cells)])
-        series[entry.shown] = {
+        series[entry.shown] = {  # NaN at a budget not run on these views
             (m, v): [interval(clean, "epe").estimate, *(interval(scores.get(
-                (entry.spec, attack_key(plan.attacked.key, lookup[(m, v, e)]))), "epe").estimate
-                for e in budgets)]
+                (entry.spec, attack_key(plan.attacked.key, lookup[(m, v, e)])))
+                if (m, v, e) in lookup else None, "epe").estimate for e in budgets)]
             for v in views for m in methods}
     failures = [f"{entry.shown} under {key.split('@')[1]}: {score['failed']}."
                 for (spec, key), score in scores.items() if "@" in key and score.get("failed")

@@ -189,9 +189,11 @@ class ReportConfig:
         """Every attack of the report: method x eps x attacked views."""
         if not self.attack_frames:
             return []
+        # Every budget on both views; one view at the largest budget only (for the cost).
         return [AttackConfig(method, eps / 255, steps=self.pgd_steps, views=views,
                              seed=self.seed)
-                for views in self.attack_views for method in ATTACK_METHODS for eps in self.eps]
+                for views in self.attack_views for method in ATTACK_METHODS for eps in self.eps
+                if views == "both" or eps == max(self.eps)]
 
 
 QUICK = ReportConfig(quick=True, frames=2, domain_frames=1, sweep_frames=1, sweep_points=2,
@@ -296,10 +298,16 @@ def make_plan(config: ReportConfig, entries: list[Entry]) -> Plan:
     sweeps = [(sweep, [sweep_domain(sweep, v, sweep_base)
                        for v in sweep_values(sweep, config.sweep_points)]) for sweep in SWEEPS]
     described = params if config.rds else base
+    # Every severity on both views; one view at the highest severity only (for the cost).
     corrupted = [corrupted_domain(reference, name, severity, views)
                  for views in CORRUPTION_VIEWS for name in config.corruptions
-                 for severity in config.severities] if config.corruption_frames else []
-    return Plan(config, entries, reference, source, described, base, cross_domains(base), real,
+                 for severity in config.severities
+                 if views == "both" or severity == max(config.severities)
+                 ] if config.corruption_frames else []
+    # Frame i is the same scene at any n (rdsgen seeds each frame alone): the other domains
+    # render only the frames they score.
+    synthetic = cross_domains(with_frames(base, config.domain_frames, config.seed))
+    return Plan(config, entries, reference, source, described, base, synthetic, real,
                 sweeps, corrupted, attack_domain(base, config))
 
 
