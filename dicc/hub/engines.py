@@ -265,9 +265,15 @@ class _Calibration:
         return None if pair is None else {"left": pair[0], "right": pair[1]}
 
 
+# OpenVINO operation types NNCF would quantize besides the convolutions.
+_NOT_QUANTIZED = ("MatMul", "Add", "Multiply", "Subtract", "Divide", "Interpolate", "ReduceSum",
+                  "ReduceMax", "Softmax", "Concat")
+
+
 def _openvino(graph: bytes, precision: str, calibration: list, folder: Path) -> Any:
     """OpenVINO's CPU compiled model of `graph` (fp32 forced: on AMX CPUs OpenVINO's default
-    is bf16; int8: NNCF post-training quantization on `calibration`) -> run(feed)."""
+    is bf16; int8: NNCF post-training quantization of the convolutions, mixed preset, on
+    `calibration`) -> run(feed)."""
     ov = _optional("openvino")
     path = folder / "model.onnx"
     path.write_bytes(graph)
@@ -276,7 +282,12 @@ def _openvino(graph: bytes, precision: str, calibration: list, folder: Path) -> 
     if precision == "int8":
         nncf = _optional("nncf")
         dataset = nncf.Dataset(calibration, lambda pair: {"left": pair[0], "right": pair[1]})
-        network = nncf.quantize(network, dataset, subset_size=len(calibration))
+        # As for ONNX Runtime, only the convolutions (the work): quantizing NNCF's default set
+        # too (the soft-argmin's products and sums, the upsampling) moved DICC's disparity by
+        # 0.88 px on average against 0.03 px, at the same speed (96x192, D 24, dicc-rds).
+        others = nncf.IgnoredScope(types=list(_NOT_QUANTIZED), validate=False)
+        network = nncf.quantize(network, dataset, subset_size=len(calibration),
+                                preset=nncf.QuantizationPreset.MIXED, ignored_scope=others)
     hint = {"bf16": "bf16"}.get(precision, "f32")  # int8 runs its unquantized ops in f32
     compiled = core.compile_model(network, "CPU", {
         "INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": torch.get_num_threads()})
