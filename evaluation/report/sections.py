@@ -134,9 +134,10 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
         notes = [CI_NOTE if number == 1 else "", _missing_note(entries),
                  _training_mismatch(plan, entries), _cell_notes(plan, scores, [reference])]
         section.add(Table(columns, rows, caption=title, note=" ".join(n for n in notes if n)))
-    section.add(comparison_table(
-        plan, lambda e: scores.get((e.spec, reference.key)),
-        f"Paired comparisons on the same {reference.label} frames", ("epe", "bad_3")))
+    if len(compared_entries(plan)) >= 2:
+        section.add(comparison_table(
+            plan, lambda e: scores.get((e.spec, reference.key)),
+            f"Paired comparisons on the same {reference.label} frames", ("epe", "bad_3")))
     return section
 
 
