@@ -4,6 +4,7 @@ the one-line errors for an unknown engine, a precision it lacks, or a broken ins
 import json
 
 from dicc.cli import main
+from dicc.hub import engines
 
 
 def test_eval_runs_the_torch_engine_in_bf16_and_records_it(dicc_run, rds_file, tmp_path):
@@ -30,13 +31,20 @@ def test_unknown_engines_and_precisions_are_one_line(rds_file, write_pair, tmp_p
     assert "engine openvino runs fp32, bf16, int8, not 'fp16'" in capsys.readouterr().err
 
 
-def test_a_broken_engine_package_names_the_extra(usage_error, write_pair, tmp_path):
-    # A package that is found but fails to import (a broken wheel, a missing shared library),
-    # shadowing the real one from the command's folder.
-    (tmp_path / "onnxruntime").mkdir()
-    (tmp_path / "onnxruntime" / "__init__.py").write_text("raise ImportError('libonnx.so')\n")
+def test_a_broken_engine_package_names_the_extra(write_pair, tmp_path, capsys, monkeypatch):
+    # A package that is found but fails to import (a broken wheel, a missing shared library).
+    real = engines.importlib.import_module
+
+    def broken(name, *args):
+        if name == "onnxruntime":
+            raise ImportError("libonnxruntime.so: cannot open shared object file")
+        return real(name, *args)
+
+    monkeypatch.setattr(engines.importlib, "import_module", broken)
     left, right = write_pair(tmp_path, 48, 96)
-    line = usage_error("predict", left, right, "--model", "dicc-rds", "--device", "cpu",
-                       "--engine", "onnxruntime")
-    assert "onnxruntime cannot be imported" in line
-    assert "pip install 'dicc-stereo[engines]'" in line
+    argv = ["predict", str(left), str(right), "--model", "dicc-rds", "--device", "cpu",
+            "--engine", "onnxruntime", "--out", str(tmp_path / "d.png")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "onnxruntime cannot be imported" in err
+    assert "pip install 'dicc-stereo[engines]'" in err and not (tmp_path / "d.png").exists()
