@@ -444,7 +444,10 @@ class Scorer:
                     "evaluated": len(result.per_image), "size": result.per_image[0]["size"],
                     "pooled": result.pooled, "per_image_mean": result.per_image_mean,
                     "runtime": result.runtime, "memory": result.memory,
-                    "per_image": result.per_image,
+                    # Rows without their file path: it names this machine's cache, and
+                    # the frame's name and index already identify it.
+                    "per_image": [{k: v for k, v in row.items() if k != "path"}
+                                  for row in result.per_image],
                 }
                 write_json(path, score)
         self.scores[(entry.spec, key)] = score

@@ -195,6 +195,13 @@ def test_results_files_keep_per_frame_metrics(report):
         assert {"epe", "bad_3"} <= set(rows[0]["metrics"]["all"]) and rows[0]["pixels"]["all"] >= 0
 
 
+def test_report_json_names_no_file_of_the_machine_that_made_it(report):
+    """docs/report/report.json is shipped: the scores must not hold the frames' cache paths
+    (the config echoes only what the command line said: here an explicit --cache)."""
+    scores = json.dumps(report["json"]["scores"])
+    assert str(report["cache"]) not in scores and '"path"' not in scores
+
+
 def test_tables_are_also_csv_and_booktabs_latex_files_linked_from_the_markdown(report):
     out = report["out"]
     markdown = (out / "report.md").read_text()
