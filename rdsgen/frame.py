@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 
 import numpy as np
+from numba import njit
 
 from rdsgen.config import RDSParams
 from rdsgen.photometric import camera
@@ -93,10 +94,23 @@ def _photometric(view: ViewPixels, contrast: float, params: RDSParams,
         value = mid + contrast * (value - mid)
     if params.photometric > 0:  # draws nothing at 0: frames render as before it existed
         value = camera(value, view.hole, params.photometric, rng)
-    if params.noise > 0:
-        value = value + rng.normal(0.0, params.noise, value.shape).astype(np.float32)
-    out = np.clip(np.rint(value), 1, 255).astype(np.uint8)
-    out[view.hole] = 0
+    # An empty noise draws nothing: frames without noise render as before it existed.
+    noise = rng.normal(0.0, params.noise, value.shape) if params.noise > 0 else np.empty((0, 0))
+    return _to_uint8(value, noise, view.hole)
+
+
+@njit(cache=True, nogil=True)
+def _to_uint8(value: np.ndarray, noise: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 of float32 grey levels plus float64 noise (H, W) (or none: (0, 0)),
+    rounded half to even and kept in 1..255, 0 at holes. One pass where numpy needed five;
+    numpy's arithmetic: the noise rounded to float32 first, then added in float32."""
+    out = np.empty(value.shape, np.uint8)
+    for y in range(value.shape[0]):
+        for x in range(value.shape[1]):
+            v = value[y, x]
+            if noise.size:
+                v = v + np.float32(noise[y, x])
+            out[y, x] = 0 if hole[y, x] else np.uint8(min(max(np.rint(v), 1.0), 255.0))
     return out
 
 

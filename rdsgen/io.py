@@ -207,7 +207,8 @@ class DatasetWriter:
                                  chunks=(1, p.height, p.width), compression="gzip",
                                  compression_opts=GZIP_LEVEL, shuffle=dtype.itemsize > 1,
                                  track_times=False)
-            self._groups[group] = (g, positions.start)
+            # The dataset handles, opened once: h5py's g[key] costs more than a chunk write.
+            self._groups[group] = ({key: g[key].id for key in FRAME_KEYS}, positions.start)
             self._seeds[group] = np.zeros(len(positions), np.int64)
             self._drawn[group] = {name: np.zeros(len(positions), param_dtype(p, name))
                                   for name, _ in p.vary}
@@ -215,9 +216,9 @@ class DatasetWriter:
     def write(self, frame: Encoded) -> None:
         """Store one frame."""
         group, pos = locate(self.params, frame.index)
-        g, first = self._groups[group]
-        for key in FRAME_KEYS:
-            g[key].id.write_direct_chunk((pos - first, 0, 0), frame.chunks[key])
+        datasets, first = self._groups[group]
+        for key, dataset in datasets.items():
+            dataset.write_direct_chunk((pos - first, 0, 0), frame.chunks[key])
         self._seeds[group][pos - first] = frame.seed
         for name, table in self._drawn[group].items():
             table[pos - first] = frame.drawn[name]
@@ -227,8 +228,8 @@ class DatasetWriter:
         """Finish and rename onto the target; returns the file size in bytes."""
         if self._written != len(self.indices):
             raise RuntimeError(f"wrote {self._written} of {len(self.indices)} frames")
-        for group, (g, _) in self._groups.items():
-            _write_tables(g, self._seeds[group], self._drawn[group])
+        for group in self._groups:
+            _write_tables(self._atomic.file[group], self._seeds[group], self._drawn[group])
         return self._atomic.commit()
 
 

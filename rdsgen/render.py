@@ -73,54 +73,45 @@ def render_samples(scene: Scene, texture_left: np.ndarray,
                    texture_right: np.ndarray) -> tuple[ViewSamples, ViewSamples]:
     """Z-buffer both views at subsample resolution; see the module docstring."""
     top = _cyclopean_top(scene)
+    seen = [_zbuffer(scene, LEFT), _zbuffer(scene, RIGHT)]
     views = []
-    for sign, texture in ((LEFT, texture_left), (RIGHT, texture_right)):
-        layer, xc, disp = _zbuffer(scene, sign)
-        textured, value = _surface_texture(layer, xc, top, texture, np.float32(scene.x0),
-                                           scene.supersample)
-        views.append([layer, xc, disp, textured, value])
-    for view, other, sign in ((views[0], views[1], LEFT), (views[1], views[0], RIGHT)):
-        view.append(_occluded(view[0], view[2], other[0], np.float32(-sign * scene.supersample)))
-    return ViewSamples(*views[0]), ViewSamples(*views[1])
+    for (layer, xc, disp), (other, _, _), sign, texture in (
+            (seen[0], seen[1], LEFT, texture_left), (seen[1], seen[0], RIGHT, texture_right)):
+        textured, value, occluded = _visibility(
+            layer, xc, disp, other, top, texture, np.float32(scene.x0), scene.supersample,
+            np.float32(-sign * scene.supersample))
+        views.append(ViewSamples(layer, xc, disp, textured, value, occluded))
+    return views[0], views[1]
 
 
 def _subsample_weights(s: int) -> np.ndarray:
     return ((np.arange(s) + 0.5) / s).astype(np.float32)
 
 
-@_jit
-def _expand(samples: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Linear interpolation of (R, N+1) values at pixel boundaries to the (R, N*S) subsample
-    centres at `weights` (S,). Written as a + w (b - a) so that a constant step stays exact
-    in binary floats."""
-    s = weights.size
-    out = np.empty((samples.shape[0], (samples.shape[1] - 1) * s), np.float32)
-    for r in range(samples.shape[0]):
-        for i in range(samples.shape[1] - 1):
-            a = np.float32(samples[r, i])
-            step = np.float32(samples[r, i + 1] - samples[r, i])
-            for j in range(s):
-                out[r, i * s + j] = a + step * weights[j]
-    return out
+# An empty support mask: the layer covers its whole box (the background).
+FULL = np.ones((0, 0), np.bool_)
 
 
 def _cyclopean_top(scene: Scene) -> np.ndarray:
     """(H, Wc*S) int8: index of the nearest layer at each cyclopean subsample."""
     weights = _subsample_weights(scene.supersample)
-    zbuf = _expand(scene.layers[0].disp, weights)
+    zbuf = np.full((scene.height, scene.cyc_width * scene.supersample), -np.inf, np.float32)
     top = np.zeros(zbuf.shape, np.int8)
-    for k, layer in enumerate(scene.layers[1:], start=1):
-        _draw_top(layer.disp, layer.mask, weights, layer.y0, layer.j0 * scene.supersample, k,
-                  zbuf, top)
+    for k, layer in enumerate(scene.layers):
+        _draw_top(layer.disp, FULL if layer.mask is None else layer.mask, weights, layer.y0,
+                  layer.j0 * scene.supersample, k, zbuf, top)
     return top
 
 
 @_jit
 def _draw_top(disp: np.ndarray, mask: np.ndarray, weights: np.ndarray, y0: int, c0: int,
               k: int, zbuf: np.ndarray, top: np.ndarray) -> None:
-    """Layer k (disparity samples (R, N+1), support (R, N*S)) takes the cyclopean subsamples
-    of rows y0.., columns c0.. of zbuf/top where it is nearer."""
+    """Layer k (disparity samples (R, N+1) at pixel boundaries, support (R, N*S) or FULL)
+    takes the cyclopean subsamples of rows y0.., columns c0.. of zbuf/top where it is nearer.
+    The disparity at subsample weight w is a + w (b - a), in float32, so that a constant step
+    stays exact in binary floats."""
     s = weights.size
+    full = mask.size == 0
     for r in range(disp.shape[0]):
         for i in range(disp.shape[1] - 1):
             a = np.float32(disp[r, i])
@@ -128,7 +119,7 @@ def _draw_top(disp: np.ndarray, mask: np.ndarray, weights: np.ndarray, y0: int, 
             for j in range(s):
                 m = i * s + j
                 d = a + step * weights[j]
-                if mask[r, m] and d > zbuf[y0 + r, c0 + m]:
+                if (full or mask[r, m]) and d > zbuf[y0 + r, c0 + m]:
                     zbuf[y0 + r, c0 + m] = d
                     top[y0 + r, c0 + m] = k
 
@@ -187,23 +178,19 @@ def _zbuffer(scene: Scene, sign: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     s, h, w = scene.supersample, scene.height, scene.width
     weights = _subsample_weights(s)
     layer_id = np.zeros((h, w * s), np.int8)
+    xc = np.empty((h, w * s), np.float32)
+    zbuf = np.full((h, w * s), -np.inf, np.float32)
     q_all = ((np.arange(w * s) + 0.5) / s).astype(np.float32)
     two_sign = np.float32(2 * sign)
-    xc = zbuf = None
     for k, layer in enumerate(scene.layers):
         inv = _invert(scene, layer, sign)
         if inv is None:
             continue
         i0, i1, xb = inv
-        if k == 0:
-            if (i0, i1) != (0, w):
-                raise ValueError("the background layer must cover the whole view")
-            xc = _expand(xb, weights)
-            zbuf = q_all - xc
-            zbuf *= two_sign
-            continue
-        _draw_view(xb, layer.mask, weights, q_all, two_sign, np.float32(scene.x0 + layer.j0),
-                   layer.y0, i0 * s, k, zbuf, xc, layer_id)
+        if k == 0 and (i0, i1) != (0, w):
+            raise ValueError("the background layer must cover the whole view")
+        _draw_view(xb, FULL if layer.mask is None else layer.mask, weights, q_all, two_sign,
+                   np.float32(scene.x0 + layer.j0), layer.y0, i0 * s, k, zbuf, xc, layer_id)
     return layer_id, xc, zbuf
 
 
@@ -213,8 +200,10 @@ def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: np.ndarray, q_all: np.
                zbuf: np.ndarray, xc: np.ndarray, layer_id: np.ndarray) -> None:
     """Layer k, whose cyclopean x at the view's pixel boundaries is xb (R, N+1), takes the
     view subsamples of rows y0.., columns c0.. where its support (mask, (R, M) cyclopean
-    subsamples from `origin`) covers the point and it is nearer than zbuf."""
+    subsamples from `origin`, or FULL) covers the point and it is nearer than zbuf. The
+    cyclopean x at subsample weight w is a + w (b - a), in float32, as in _draw_top."""
     s = weights.size
+    full = mask.size == 0
     last = mask.shape[1] - 1
     scale = np.float32(s)
     for r in range(xb.shape[0]):
@@ -226,52 +215,47 @@ def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: np.ndarray, q_all: np.
                 m = c0 + i * s + j
                 x = a + step * weights[j]
                 d = (q_all[m] - x) * two_sign
-                cell = min(max(np.int32((x - origin) * scale), 0), last)
-                if mask[r, cell] and d > zbuf[y, m]:
+                if not full:
+                    cell = min(max(np.int32((x - origin) * scale), 0), last)
+                    if not mask[r, cell]:
+                        continue
+                if d > zbuf[y, m]:
                     zbuf[y, m] = d
                     xc[y, m] = x
                     layer_id[y, m] = k
 
 
 @_jit
-def _surface_texture(layer: np.ndarray, xc: np.ndarray, top: np.ndarray, texture: np.ndarray,
-                     x0: np.float32, s: int) -> tuple[np.ndarray, np.ndarray]:
-    """(textured bool, value uint8), each (H, W*S): whether the surface point seen at each
-    view subsample (layer, cyclopean x xc) is the nearest one in the cyclopean view (top,
-    (H, Wc*S)), and then its texture ((n_layers, H, Wc) uint8), else 0."""
+def _visibility(layer: np.ndarray, xc: np.ndarray, disp: np.ndarray, other_layer: np.ndarray,
+                top: np.ndarray, texture: np.ndarray, x0: np.float32, s: int,
+                scale: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(textured bool, value uint8, occluded bool), each (H, W*S), of the surface point seen
+    at each view subsample (layer, cyclopean x xc, disparity disp), in one pass:
+
+    - textured: the point is the nearest one in the cyclopean view (top, (H, Wc*S)), and then
+      value is its texture ((n_layers, H, Wc) uint8), else 0;
+    - occluded: the other view sees another point at its position (hidden there), or its
+      position lies outside the other view. The point at view x with disparity d sits at
+      x - sign*d in the other view (scale is -sign*S, in subsamples); a layer's projection is
+      one-to-one, so the same layer there means the same point.
+    """
     h, n = layer.shape
     last = top.shape[1] - 1
-    scale = np.float32(s)
+    to_subsamples = np.float32(s)
     column = np.arange(top.shape[1]) // s  # a table: an integer division per subsample costs more
     textured = np.empty((h, n), np.bool_)
     value = np.zeros((h, n), np.uint8)
+    occluded = np.empty((h, n), np.bool_)
     for y in range(h):
         for m in range(n):
-            at = min(max(np.int32((xc[y, m] - x0) * scale), 0), last)
-            seen = top[y, at] == layer[y, m]
-            textured[y, m] = seen
-            if seen:
-                value[y, m] = texture[layer[y, m], y, column[at]]
-    return textured, value
-
-
-@_jit
-def _occluded(layer: np.ndarray, disp: np.ndarray, other_layer: np.ndarray,
-              scale: np.float32) -> np.ndarray:
-    """(H, W*S) bool: the surface point seen at each subsample is not the one the other view
-    sees at its position (hidden there), or its position lies outside the other view.
-
-    The point at view x with disparity d sits at x - sign*d in the other view (scale is
-    -sign*S, in subsamples); a layer's projection is one-to-one, so the same layer there
-    means the same point.
-    """
-    h, n = layer.shape
-    out = np.empty((h, n), np.bool_)
-    for y in range(h):
-        for m in range(n):
+            k = layer[y, m]
+            at = min(max(np.int32((xc[y, m] - x0) * to_subsamples), 0), last)
+            textured[y, m] = top[y, at] == k
+            if textured[y, m]:
+                value[y, m] = texture[k, y, column[at]]
             pos = np.int32(np.floor(disp[y, m] * scale + (np.float32(m) + np.float32(0.5))))
-            out[y, m] = pos < 0 or pos >= n or other_layer[y, pos] != layer[y, m]
-    return out
+            occluded[y, m] = pos < 0 or pos >= n or other_layer[y, pos] != k
+    return textured, value, occluded
 
 
 def to_pixels(view: ViewSamples, scene: Scene) -> ViewPixels:
