@@ -8,7 +8,8 @@ attacked images stay in [0, 1].
 
 - FGSM (Goodfellow et al.): one step of ``eps`` along the sign of the gradient.
 - PGD (Madry et al.): a random start in the eps-ball, then ``steps`` signed steps of
-  ``step_size`` (default eps/4), each projected back onto the ball and [0, 1].
+  ``step_size`` (default 2.5 eps / steps, Madry et al.'s rule: eps/4 at 10 steps, and enough
+  for a few steps to cross the ball), each projected back onto the ball and [0, 1].
 
 The model is run in eval mode (BatchNorm statistics fixed) with gradients on, in fp32: the
 project's models leave their inference-only fast paths when an input needs a gradient.
@@ -41,7 +42,7 @@ ATTACKS: tuple[str, ...] = ("fgsm", "pgd")
 class AttackConfig:
     """One attack. ``method``: ``fgsm`` or ``pgd``; ``eps``: the L-inf budget in image units
     (0 < eps <= 1, e.g. 8/255); ``steps``: PGD's iterations (FGSM takes one step);
-    ``step_size``: PGD's step in image units (None: eps / 4); ``views``: ``both``, ``left``
+    ``step_size``: PGD's step in image units (None: 2.5 eps / steps); ``views``: ``both``, ``left``
     or ``right``; ``seed``: PGD's random start, drawn per frame from it."""
 
     method: str
@@ -64,10 +65,10 @@ class AttackConfig:
 
     @property
     def step(self) -> float:
-        """The signed step in image units: eps for FGSM, step_size (eps / 4) for PGD."""
+        """The signed step in image units: eps for FGSM, step_size (2.5 eps / steps) for PGD."""
         if self.method == "fgsm":
             return self.eps
-        return self.step_size if self.step_size is not None else self.eps / 4
+        return self.step_size if self.step_size is not None else 2.5 * self.eps / self.steps
 
     @property
     def iterations(self) -> int:

@@ -65,12 +65,12 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
         "jpeg_compression, one per family)")
     add("--severities", nargs="+", type=int, metavar="S", help="their severities (2 4; quick 3)")
     add("--corruption-frames", type=int, metavar="N",
-        help="frames per corruption cell (4; quick 1; 0: no corruption section)")
+        help="frames per corruption cell (5; quick 1; 0: no corruption section)")
     add("--eps", nargs="+", type=float, metavar="E",
         help="attack budgets in 1/255 of the image range (2 8; quick 4)")
     add("--pgd-steps", type=int, metavar="N", help="PGD iterations (2; quick 1)")
     add("--attack-frames", type=int, metavar="N",
-        help="frames per attack cell, at half size (2; quick 1; 0: no attack section)")
+        help="frames per attack cell, at half size (5; quick 1; 0: no attack section)")
     add("--device", help="cpu, cuda, cuda:N or auto (default)")
     add("--threads", type=int, help="torch CPU threads (0: torch's default)")
     parser.set_defaults(func=run)

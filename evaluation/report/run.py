@@ -137,10 +137,10 @@ class ReportConfig:
     trained_on: tuple[str, ...] = ()
     corruptions: tuple[str, ...] = CORRUPTION_SUBSET
     severities: tuple[int, ...] = (2, 4)
-    corruption_frames: int = 4
+    corruption_frames: int = 5
     eps: tuple[float, ...] = (2.0, 8.0)
     pgd_steps: int = 2
-    attack_frames: int = 2
+    attack_frames: int = 5
     attack_views: tuple[str, ...] = ATTACK_VIEWS
 
     @classmethod

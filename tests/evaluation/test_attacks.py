@@ -78,6 +78,8 @@ def test_bad_attack_configs_are_usage_errors(kwargs, message):
 def test_step_sizes():
     assert AttackConfig("fgsm", 0.04).step == 0.04 and AttackConfig("fgsm", 0.04).iterations == 1
     assert AttackConfig("pgd", 0.04).step == 0.01 and AttackConfig("pgd", 0.04).iterations == 10
+    # Madry et al.'s 2.5 eps / steps: two steps can still cross the eps-ball.
+    assert AttackConfig("pgd", 0.04, steps=2).step == pytest.approx(0.05)
     assert AttackConfig("pgd", 0.04, steps=3, step_size=0.02).step == 0.02
 
 
