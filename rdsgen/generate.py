@@ -8,6 +8,7 @@ for any number of workers.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import itertools
 import multiprocessing
 import os
@@ -70,6 +71,21 @@ class Stopped(BaseException):
 
 
 _worker_params: RDSParams | None = None
+# glibc's mallopt parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def _keep_heap() -> None:
+    """Keep freed memory in this process's heap. Rendering allocates about 10 MB of arrays a
+    frame; glibc gives allocations that large their own mappings and returns freed heap to
+    the system, so every frame faulted its pages in afresh (measured: 2400 page faults and a
+    fifth of the time of a frame). A no-op where the C library is not glibc."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (AttributeError, OSError):
+        return
+    mallopt(_M_MMAP_THRESHOLD, 32 << 20)  # glibc's largest threshold on 64-bit systems
+    mallopt(_M_TRIM_THRESHOLD, 1 << 30)
 
 
 def _init_worker(params: RDSParams) -> None:
@@ -78,6 +94,7 @@ def _init_worker(params: RDSParams) -> None:
     # leaves no orphan; the parent then sees a broken pool instead of waiting for frames.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _keep_heap()
     global _worker_params
     _worker_params = params
 
