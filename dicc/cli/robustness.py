@@ -42,7 +42,8 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("--attacks", default="fgsm,pgd", metavar="LIST", help="fgsm,pgd (default), one, or none")
     add("--eps", default="1,2,4,8", metavar="LIST",
         help="L-inf budgets in 1/255 of the image range (default 1,2,4,8)")
-    add("--steps", type=int, default=10, help="PGD iterations, step eps/4 (default 10)")
+    add("--steps", type=int, default=10,
+        help="PGD iterations, each a step of 2.5 eps / steps (default 10: eps/4)")
     add("--seed", type=int, default=0, help="seed of the corruptions and PGD's start (0)")
     add("--out", default="robustness", metavar="DIR", help="output folder (default robustness/)")
     add("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")
