@@ -229,8 +229,8 @@ def attacks(plan: Plan, scores: Scores) -> Section:
     views = tuple(dict.fromkeys(a.views for a in chosen))
     methods = tuple(dict.fromkeys(a.method for a in chosen))
     pgd = next((a for a in chosen if a.method == "pgd"), None)
-    steps = (f"; PGD: {pgd.steps} steps of eps/4 from a random start in the ball"
-             if pgd else "")
+    steps = (f"; PGD: {pgd.steps} steps of {pgd.step / pgd.eps:.3g} eps from a random start "
+             "in the ball, each projected back onto it" if pgd else "")
     section.add(Paragraph(
         f"On {plan.attacked.note}: a gradient step costs about three forward passes, so the "
         "attacks run on smaller frames than the tables. Each view perturbed within an "
