@@ -95,8 +95,13 @@ FULL = np.ones((0, 0), np.bool_)
 def _cyclopean_top(scene: Scene) -> np.ndarray:
     """(H, Wc*S) int8: index of the nearest layer at each cyclopean subsample."""
     weights = _subsample_weights(scene.supersample)
-    zbuf = np.full((scene.height, scene.cyc_width * scene.supersample), -np.inf, np.float32)
-    top = np.zeros(zbuf.shape, np.int8)
+    # No fill: the background (layer 0) covers every subsample and is drawn first.
+    zbuf = np.empty((scene.height, scene.cyc_width * scene.supersample), np.float32)
+    top = np.empty(zbuf.shape, np.int8)
+    back = scene.layers[0]
+    if back.mask is not None or (back.y0, back.y1, back.j0, back.j1) != (
+            0, scene.height, 0, scene.cyc_width):
+        raise ValueError("the background layer must cover the whole cyclopean view")
     for k, layer in enumerate(scene.layers):
         _draw_top(layer.disp, FULL if layer.mask is None else layer.mask, weights, layer.y0,
                   layer.j0 * scene.supersample, k, zbuf, top)
@@ -107,8 +112,9 @@ def _cyclopean_top(scene: Scene) -> np.ndarray:
 def _draw_top(disp: np.ndarray, mask: np.ndarray, weights: np.ndarray, y0: int, c0: int,
               k: int, zbuf: np.ndarray, top: np.ndarray) -> None:
     """Layer k (disparity samples (R, N+1) at pixel boundaries, support (R, N*S) or FULL)
-    takes the cyclopean subsamples of rows y0.., columns c0.. of zbuf/top where it is nearer.
-    The disparity at subsample weight w is a + w (b - a), in float32, so that a constant step
+    takes the cyclopean subsamples of rows y0.., columns c0.. of zbuf/top where it is nearer;
+    layer 0 (the background, first) takes all of them, so zbuf needs no fill. The
+    disparity at subsample weight w is a + w (b - a), in float32, so that a constant step
     stays exact in binary floats."""
     s = weights.size
     full = mask.size == 0
@@ -119,7 +125,7 @@ def _draw_top(disp: np.ndarray, mask: np.ndarray, weights: np.ndarray, y0: int, 
             for j in range(s):
                 m = i * s + j
                 d = a + step * weights[j]
-                if (full or mask[r, m]) and d > zbuf[y0 + r, c0 + m]:
+                if k == 0 or ((full or mask[r, m]) and d > zbuf[y0 + r, c0 + m]):
                     zbuf[y0 + r, c0 + m] = d
                     top[y0 + r, c0 + m] = k
 
@@ -134,14 +140,29 @@ def _invert(scene: Scene, layer: Layer, sign: int) -> tuple[int, int, np.ndarray
     margin (or outside the view).
     """
     xs = scene.x0 + np.arange(layer.j0, layer.j1 + 1, dtype=np.float64)
-    p = xs + (0.5 * sign) * layer.disp
-    i0 = max(0, int(np.floor(p.min())))
-    i1 = min(scene.width, int(np.ceil(p.max())))
+    p, lo, hi = _project(xs, layer.disp, 0.5 * sign)
+    i0 = max(0, int(np.floor(lo)))
+    i1 = min(scene.width, int(np.ceil(hi)))
     if i1 <= i0:
         return None
     # A power of two keeps the row offsets exact, so fronto-parallel layers invert exactly.
-    big = float(2 ** int(np.ceil(np.log2(p.max() - p.min() + 4))))
+    big = float(2 ** int(np.ceil(np.log2(hi - lo + 4))))
     return i0, i1, interp_rows(p, xs, i0, i1 - i0 + 1, big)
+
+
+@_jit
+def _project(xs: np.ndarray, disp: np.ndarray, half_sign: float
+             ) -> tuple[np.ndarray, float, float]:
+    """(p, min p, max p): p = xs + half_sign * disp, (R, N) float64, the view x of each
+    cyclopean sample xs (N,) with disparity disp (R, N), in one pass."""
+    p = np.empty(disp.shape)
+    lo, hi = np.inf, -np.inf
+    for r in range(disp.shape[0]):
+        for i in range(disp.shape[1]):
+            v = xs[i] + half_sign * disp[r, i]
+            p[r, i] = v
+            lo, hi = min(lo, v), max(hi, v)
+    return p, lo, hi
 
 
 @_jit
@@ -177,18 +198,18 @@ def _zbuffer(scene: Scene, sign: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     subsample (the cyclopean plane is padded by max_disp/2)."""
     s, h, w = scene.supersample, scene.height, scene.width
     weights = _subsample_weights(s)
-    layer_id = np.zeros((h, w * s), np.int8)
+    layer_id = np.empty((h, w * s), np.int8)
     xc = np.empty((h, w * s), np.float32)
-    zbuf = np.full((h, w * s), -np.inf, np.float32)
+    zbuf = np.empty((h, w * s), np.float32)  # no fill: layer 0 is drawn first, everywhere
     q_all = ((np.arange(w * s) + 0.5) / s).astype(np.float32)
     two_sign = np.float32(2 * sign)
     for k, layer in enumerate(scene.layers):
         inv = _invert(scene, layer, sign)
+        if k == 0 and (inv is None or inv[:2] != (0, w)):
+            raise ValueError("the background layer must cover the whole view")
         if inv is None:
             continue
         i0, i1, xb = inv
-        if k == 0 and (i0, i1) != (0, w):
-            raise ValueError("the background layer must cover the whole view")
         _draw_view(xb, FULL if layer.mask is None else layer.mask, weights, q_all, two_sign,
                    np.float32(scene.x0 + layer.j0), layer.y0, i0 * s, k, zbuf, xc, layer_id)
     return layer_id, xc, zbuf
@@ -200,7 +221,8 @@ def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: np.ndarray, q_all: np.
                zbuf: np.ndarray, xc: np.ndarray, layer_id: np.ndarray) -> None:
     """Layer k, whose cyclopean x at the view's pixel boundaries is xb (R, N+1), takes the
     view subsamples of rows y0.., columns c0.. where its support (mask, (R, M) cyclopean
-    subsamples from `origin`, or FULL) covers the point and it is nearer than zbuf. The
+    subsamples from `origin`, or FULL) covers the point and it is nearer than zbuf (layer 0,
+    the background drawn first, takes all of them: zbuf needs no fill). The
     cyclopean x at subsample weight w is a + w (b - a), in float32, as in _draw_top."""
     s = weights.size
     full = mask.size == 0
@@ -219,7 +241,7 @@ def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: np.ndarray, q_all: np.
                     cell = min(max(np.int32((x - origin) * scale), 0), last)
                     if not mask[r, cell]:
                         continue
-                if d > zbuf[y, m]:
+                if k == 0 or d > zbuf[y, m]:
                     zbuf[y, m] = d
                     xc[y, m] = x
                     layer_id[y, m] = k
@@ -303,21 +325,34 @@ def _box_filter(textured: np.ndarray, value: np.ndarray, occluded: np.ndarray,
     return mean, hole, occ, disp_mean, mixed
 
 
-def _strided(a: np.ndarray, s: int) -> list[np.ndarray]:
-    """The S subsample columns of each pixel as S (H, W) views."""
-    return [a[:, j::s] for j in range(s)]
-
-
 def _majority_disp(view: ViewSamples, s: int, out: np.ndarray, mixed: np.ndarray) -> np.ndarray:
     """(H, W) float32: mean disparity of each pixel's majority surface (ties: nearer), from
     `out`, the mean of all subsamples, where `mixed` says a pixel sees several layers."""
-    if mixed.any():
-        lm = np.stack([a[mixed] for a in _strided(view.layer, s)], axis=1)  # (M, S)
-        dm = np.stack([a[mixed] for a in _strided(view.disp, s)], axis=1)
-        same = lm[:, :, None] == lm[:, None, :]  # (M, S, S): subsample j shares i's layer
-        count = same.sum(axis=2)
-        mean = (same * dm[:, None, :]).sum(axis=2) / count
-        # Most subsamples first, then the nearer surface (disparities are far below 1e6).
-        best = np.argmax(count * 1e6 + mean, axis=1)
-        out[mixed] = mean[np.arange(len(best)), best]
+    _majority(view.layer, view.disp, s, out, mixed)
     return out
+
+
+@_jit
+def _majority(layer: np.ndarray, disp: np.ndarray, s: int, out: np.ndarray,
+              mixed: np.ndarray) -> None:
+    """At each `mixed` pixel, out = the mean disparity (subsamples (H, W*S)) of the layer that
+    most of its subsamples see, the nearer one (larger mean) on a tie. numpy's arithmetic,
+    as first written with it: float32 sums in subsample order, divided in float64, the
+    count weighted by 1e6 to rank (disparities are far below 1e6)."""
+    for y in range(out.shape[0]):
+        for x in range(out.shape[1]):
+            if not mixed[y, x]:
+                continue
+            m0 = x * s
+            best_key, best_mean = -np.inf, 0.0
+            for i in range(s):
+                count, total = 0, np.float32(0.0)
+                for j in range(s):
+                    if layer[y, m0 + j] == layer[y, m0 + i]:
+                        count += 1
+                        total += disp[y, m0 + j]
+                mean = np.float64(total) / count
+                key = count * 1e6 + mean
+                if key > best_key:  # the first of equal keys, as argmax
+                    best_key, best_mean = key, mean
+            out[y, x] = np.float32(best_mean)

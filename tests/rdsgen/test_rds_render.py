@@ -18,7 +18,7 @@ from rds_helpers import (
 from rdsgen import FRAME_KEYS, generate_frame
 from rdsgen.frame import build_scene, render_frame
 from rdsgen.render import LEFT, RIGHT, interp_rows, render_samples
-from rdsgen.texture import INTENSITY_MAX, INTENSITY_MIN
+from rdsgen.texture import INTENSITY_MAX, INTENSITY_MIN, make_textures
 
 FLIP = INTENSITY_MIN + INTENSITY_MAX  # anti-correlated value: FLIP - v
 FEW = settings(max_examples=12, deadline=None)
@@ -338,3 +338,19 @@ def test_interp_rows_is_bit_for_bit_one_offset_np_interp_call(seed, rows, n, sig
     expected = np.interp(q.ravel(), (p + offset).ravel(), np.broadcast_to(xs, p.shape).ravel())
     got = interp_rows(p, xs, i0, i1 - i0 + 1, big)
     assert got.tobytes() == expected.reshape(rows, -1).tobytes()
+
+
+@pytest.mark.parametrize("broken", ["masked", "narrow"])
+def test_background_that_leaves_a_gap_is_refused(broken):
+    # The z-buffers start unfilled: layer 0 must write every subsample of both views.
+    params = small_params()
+    scene = fronto_scene(params, 10.0, [])
+    back = scene.layers[0]
+    if broken == "masked":
+        back.mask = np.ones((back.y1 - back.y0, (back.j1 - back.j0) * scene.supersample), bool)
+    else:
+        back.j1 -= 1
+        back.disp = back.disp[:, :-1]
+    with pytest.raises(ValueError, match="background layer must cover"):
+        render_samples(scene, *make_textures(np.random.default_rng(0), params, 1, scene.height,
+                                             scene.cyc_width))
