@@ -4,11 +4,15 @@ No timing assertions: latencies are only checked to be positive numbers.
 """
 
 import json
+import re
+import shlex
+from pathlib import Path
 
 import pytest
 
 from dicc.bench.report import BEGIN, END, markdown_section, ratios, text_report, update_markdown
 from dicc.bench.run import (
+    COMPILE_MODES,
     BenchConfig,
     BenchSize,
     _find_reference,
@@ -222,3 +226,16 @@ def test_a_disparity_off_the_one_third_grid_is_rounded_up_as_in_eval(tmp_path):
                  "--no-peak", "--no-flops", "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert not row.get("error") and row["searched_disp"] == 12 and row["max_disp"] == 10
+
+
+def test_every_case_of_the_gpu_script_parses():
+    # The GPU machine is lent by chance: a case the script names wrongly would only fail
+    # there, after minutes of a scarce device.
+    script = (Path(__file__).parents[3] / "benchmarks" / "gpu.sh").read_text()
+    lists = re.findall(r"--models (.*?) --json", script.replace("\\\n", " "), re.S)
+    assert len(lists) == 2
+    cases = [c for part in lists for c in shlex.split(part)]
+    assert "dicc-user" in cases and any(c.startswith("dicc-lite") for c in cases)
+    for case in cases:
+        for mode in COMPILE_MODES:
+            parse_case(case.replace("$COMPILE", mode))
