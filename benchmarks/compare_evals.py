@@ -1,0 +1,86 @@
+"""Models scored on the same frames, side by side: pooled metrics with 95 % bootstrap
+intervals over frames and each model's paired difference against the first.
+
+    dicc eval --model runs/a/best --data rds.h5 --split test --limit 100 --out a.json
+    dicc eval --model runs/b/best --data rds.h5 --split test --limit 100 --out b.json
+    python benchmarks/compare_evals.py a.json b.json --region noc --metrics epe bad_3
+
+The inputs are ``dicc eval --out`` files of the same dataset and frames (checked: the same
+frame names in the same order); the table is Markdown, ready for docs/results.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from dicc.evaluation.statistics import BETTER, WORSE, compare, pooled_interval
+
+
+def per_frame(result: dict, region: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """(values, scored pixels) per frame of one ``dicc eval`` JSON; NaN/0 where a frame has
+    no pixel of the region."""
+    values, pixels = [], []
+    for row in result["per_image"]:
+        values.append(row["metrics"].get(region, {}).get(metric, np.nan))
+        pixels.append(row["pixels"].get(region, 0))
+    return np.asarray(values, float), np.asarray(pixels, float)
+
+
+def frame_names(result: dict) -> list[str]:
+    return [str(row["frame"]) for row in result["per_image"]]
+
+
+def table(results: list[tuple[str, dict]], region: str, metrics: list[str]) -> str:
+    """Markdown: one row per model, each metric pooled with its interval, then A - first."""
+    head = ["model", *metrics, *(f"Δ{m} vs {results[0][0]}" for m in metrics[:1])]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    base = {m: per_frame(results[0][1], region, m) for m in metrics}
+    for label, result in results:
+        cells = [label]
+        for m in metrics:
+            values, pixels = per_frame(result, region, m)
+            cells.append(pooled_interval(values, pixels).text(3 if m == "epe" else 2))
+        values, pixels = per_frame(result, region, metrics[0])
+        if label == results[0][0]:
+            cells.append("–")
+        else:
+            paired = compare(values, base[metrics[0]][0], base[metrics[0]][1])
+            verdict = {BETTER: f"{label} better", WORSE: f"{results[0][0]} better"}.get(
+                paired.verdict, paired.verdict)
+            cells.append(f"{paired.difference.text(3)}: {verdict}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("results", nargs="+", type=Path, help="dicc eval --out JSON files")
+    parser.add_argument("--region", default="all", help="all, noc, ... (default all)")
+    parser.add_argument("--metrics", nargs="+", default=["epe", "bad_1", "bad_3"])
+    args = parser.parse_args(argv)
+    results = []
+    for path in args.results:
+        try:
+            result = json.loads(path.read_text())
+            frame_names(result)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            parser.error(f"{path}: not a readable dicc eval --out JSON ({err!r})")
+        results.append((path.stem, result))
+    names = frame_names(results[0][1])
+    for path, (_, result) in zip(args.results, results, strict=True):
+        if frame_names(result) != names:
+            parser.error(f"{path}: other frames than {args.results[0]}; score every model on "
+                         "the same --data, --split and --limit")
+    print(f"{len(names)} frames, region {args.region}, pooled over pixels, 95 % bootstrap "
+          "intervals over frames")
+    print(table(results, args.region, args.metrics))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

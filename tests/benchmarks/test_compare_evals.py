@@ -1,0 +1,48 @@
+"""benchmarks/compare_evals.py: paired tables from dicc eval JSON files."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).parents[2] / "benchmarks" / "compare_evals.py"
+spec = importlib.util.spec_from_file_location("compare_evals", SCRIPT)
+compare_evals = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(compare_evals)
+
+
+def result(epes, frames=None):
+    frames = frames or [f"f{i}" for i in range(len(epes))]
+    return {"per_image": [{"frame": f, "pixels": {"all": 100},
+                           "metrics": {"all": {"epe": e, "bad_3": 10 * e}}}
+                          for f, e in zip(frames, epes, strict=True)]}
+
+
+def write(tmp_path, name, data):
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+def test_a_clearly_worse_model_is_named_and_the_same_one_is_not(tmp_path, capsys):
+    good = [0.5 + 0.01 * i for i in range(12)]
+    base = write(tmp_path, "base", result(good))
+    worse = write(tmp_path, "worse", result([e + 1.0 for e in good]))
+    same = write(tmp_path, "same", result(good))
+    assert compare_evals.main([base, worse, same, "--metrics", "epe", "bad_3"]) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert rows[0].startswith("12 frames")
+    assert "| worse |" in rows[4] and "base better" in rows[4]
+    assert "| same |" in rows[5] and "no difference" in rows[5]
+
+
+def test_other_frames_or_a_foreign_file_exit_2(tmp_path, capsys):
+    base = write(tmp_path, "base", result([1.0, 2.0]))
+    other = write(tmp_path, "other", result([1.0, 2.0], frames=["x", "y"]))
+    with pytest.raises(SystemExit) as stop:
+        compare_evals.main([base, other])
+    assert stop.value.code == 2 and "other frames" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        compare_evals.main([base, write(tmp_path, "foreign", {"rows": []})])
+    assert stop.value.code == 2 and "not a readable dicc eval" in capsys.readouterr().err
