@@ -70,7 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, help="output file (default rds.h5, or rds-KofN.h5 "
                      "for --shard K/N)")
     run.add_argument("--workers", type=int, default=_cpus(), help="worker processes")
-    run.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    run.add_argument("--force", action="store_true",
+                     help="overwrite an existing --out (and --preview)")
     run.add_argument("--preview", type=Path, metavar="FILE.png",
                      help="also write a PNG grid of the first frames")
     run.add_argument("--shard", metavar="K/N", help="write only part K of N (1 <= K <= N)")
@@ -138,11 +139,13 @@ def parse_shard(spec: str) -> tuple[int, int]:
     return shard
 
 
-def _check_preview_path(path: Path | None, out: Path, inputs: Sequence[Path]) -> None:
-    """Fail before a long run, not after it, when the preview cannot be written."""
+def _check_preview_path(path: Path | None, out: Path, inputs: Sequence[Path],
+                        force: bool) -> None:
+    """Fail before a long run, not after it, when the preview cannot be written (an existing
+    one is kept unless --force)."""
     if path is None:
         return
-    check_target(path, force=True, flag="--preview")
+    check_target(path, force=force, flag="--preview")
     if any(path.resolve() == p.resolve() for p in (out, *inputs)):
         raise UsageError(f"--preview {path} would overwrite --out or a shard; choose another "
                          "--preview")
@@ -193,7 +196,7 @@ def run(args: argparse.Namespace, stop: _SignalStop) -> int:
             raise UsageError(f"--merge takes every generation option from the shards; drop "
                              f"{', '.join(dict.fromkeys(args.given))}")
         out = args.out or Path("rds.h5")
-        _check_preview_path(args.preview, out, args.merge)
+        _check_preview_path(args.preview, out, args.merge, args.force)
         size = merge_shards(out, args.merge, copy=args.copy, force=args.force)
         print(f"merged {len(args.merge)} shards into {out}: {size} bytes")
     else:
@@ -205,7 +208,7 @@ def run(args: argparse.Namespace, stop: _SignalStop) -> int:
             raise UsageError(f"--workers {args.workers} must be at least 1")
         shard = parse_shard(args.shard) if args.shard is not None else None
         out = args.out or Path(f"rds-{shard[0]}of{shard[1]}.h5" if shard else "rds.h5")
-        _check_preview_path(args.preview, out, ())
+        _check_preview_path(args.preview, out, (), args.force)
         with stop.polling():
             summary: Summary = write_dataset(
                 params, out, workers=args.workers, shard=shard, force=args.force,
@@ -214,7 +217,7 @@ def run(args: argparse.Namespace, stop: _SignalStop) -> int:
     if args.preview:
         from rdsgen.preview import write_preview  # matplotlib: seconds to import, rarely used
 
-        write_preview(out, args.preview)
+        write_preview(out, args.preview, force=args.force)
         print(f"preview: {args.preview}")
     return 0
 

@@ -31,9 +31,9 @@ def mask_image(occ: np.ndarray, hole: np.ndarray) -> np.ndarray:
 
 def draw_frames(frames: Sequence[dict[str, np.ndarray]], png_path: str | Path,
                 disp_range: tuple[float, float], title: str = "",
-                labels: Sequence[str] = ()) -> None:
-    """Write the grid of `frames` (generate_frame dicts) to png_path (atomically); `labels`
-    (one per frame, optional) are written beside each row."""
+                labels: Sequence[str] = (), force: bool = False) -> None:
+    """Write the grid of `frames` (generate_frame dicts) to png_path (atomically; an existing
+    file only with `force`); `labels` (one per frame, optional) are written beside each row."""
     h, w = frames[0]["left"].shape
     cell = 2.4
     fig = Figure(figsize=(cell * len(COLUMNS), cell * h / w * len(frames) + 0.6), dpi=110)
@@ -58,13 +58,15 @@ def draw_frames(frames: Sequence[dict[str, np.ndarray]], png_path: str | Path,
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    with AtomicOutput(png_path, force=True, flag="--preview") as out:
+    with AtomicOutput(png_path, force=force, flag="--preview") as out:
         fig.savefig(out.tmp, format="png")
         out.commit()
 
 
-def write_preview(h5_path: str | Path, png_path: str | Path, count: int = 4) -> None:
-    """Preview the first `count` frames of an rdsgen file (train group first, then test)."""
+def write_preview(h5_path: str | Path, png_path: str | Path, count: int = 4,
+                  force: bool = False) -> None:
+    """Preview the first `count` frames of an rdsgen file (train group first, then test);
+    an existing png_path is replaced only with `force`."""
     params = read_params(h5_path)
     frames, labels = [], []
     with h5py.File(h5_path, "r") as f:
@@ -80,7 +82,7 @@ def write_preview(h5_path: str | Path, png_path: str | Path, count: int = 4) -> 
              f"disparity {params.min_disp:g}..{params.max_disp:g} px")
     if params.vary:
         title += ", varied per frame: " + " ".join(f"{n}={s.text()}" for n, s in params.vary)
-    draw_frames(frames, png_path, (params.min_disp, params.max_disp), title, labels)
+    draw_frames(frames, png_path, (params.min_disp, params.max_disp), title, labels, force)
 
 
 def frame_label(drawn: dict[str, np.ndarray], names: Sequence[str], i: int) -> str:

@@ -232,6 +232,17 @@ def test_preview_must_not_overwrite_the_data_set(tmp_path, capsys):
     _one_line_error(capsys, "--preview")
 
 
+def test_an_existing_preview_is_kept_unless_force(tmp_path, capsys):
+    out, png = tmp_path / "rds.h5", tmp_path / "rds.png"
+    png.write_bytes(b"someone's picture")
+    # Refused before any frame is rendered: the data set is not written either.
+    assert main([*TINY, "--n", "2", "--out", str(out), "--preview", str(png)]) == 2
+    _one_line_error(capsys, "--force")
+    assert png.read_bytes() == b"someone's picture" and not out.exists()
+    assert main([*TINY, "--n", "2", "--out", str(out), "--preview", str(png), "--force"]) == 0
+    assert png.read_bytes().startswith(b"\x89PNG")
+
+
 @pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o027, 0o640)])
 def test_written_files_follow_the_umask(tmp_path, capsys, umask, mode):
     old = os.umask(umask)
