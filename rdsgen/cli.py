@@ -69,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = parser.add_argument_group("output")
     run.add_argument("--out", type=Path, help="output file (default rds.h5, or rds-KofN.h5 "
                      "for --shard K/N)")
-    run.add_argument("--workers", type=int, default=_cpus(), help="worker processes")
+    run.add_argument("--workers", type=int,
+                     help=f"worker processes (default: the usable CPUs, {_cpus()} here)")
     run.add_argument("--force", action="store_true",
                      help="overwrite an existing --out (and --preview)")
     run.add_argument("--preview", type=Path, metavar="FILE.png",
@@ -195,6 +196,9 @@ def run(args: argparse.Namespace, stop: _SignalStop) -> int:
         if args.given:
             raise UsageError(f"--merge takes every generation option from the shards; drop "
                              f"{', '.join(dict.fromkeys(args.given))}")
+        if args.workers is not None:
+            raise UsageError("--workers applies to generating frames, not to --merge (which "
+                             "copies or links the shards' frames); drop it")
         out = args.out or Path("rds.h5")
         _check_preview_path(args.preview, out, args.merge, args.force)
         size = merge_shards(out, args.merge, copy=args.copy, force=args.force)
@@ -204,14 +208,15 @@ def run(args: argparse.Namespace, stop: _SignalStop) -> int:
             raise UsageError("--copy applies to --merge only; drop it, or merge shards with "
                              "--merge SHARDS --copy")
         params = params_from_args(args)
-        if args.workers < 1:
-            raise UsageError(f"--workers {args.workers} must be at least 1")
+        workers = _cpus() if args.workers is None else args.workers
+        if workers < 1:
+            raise UsageError(f"--workers {workers} must be at least 1")
         shard = parse_shard(args.shard) if args.shard is not None else None
         out = args.out or Path(f"rds-{shard[0]}of{shard[1]}.h5" if shard else "rds.h5")
         _check_preview_path(args.preview, out, (), args.force)
         with stop.polling():
             summary: Summary = write_dataset(
-                params, out, workers=args.workers, shard=shard, force=args.force,
+                params, out, workers=workers, shard=shard, force=args.force,
                 progress=sys.stderr.isatty(), stop_signal=stop.pending)
         print(summary.line())
     if args.preview:

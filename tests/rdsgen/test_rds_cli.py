@@ -192,7 +192,8 @@ def test_merging_a_damaged_shard_exits_2(tmp_path, capsys, damage, words):
     assert not (tmp_path / "m.h5").exists()
 
 
-@pytest.mark.parametrize("options", [["--n", "6"], ["--height", "32", "--dot-size", "1"]])
+@pytest.mark.parametrize("options", [["--n", "6"], ["--height", "32", "--dot-size", "1"],
+                                     ["--workers", "3"]])  # --workers: was ignored
 def test_merge_refuses_generation_options_it_would_ignore(tmp_path, capsys, options):
     shards = _shard_pair(tmp_path)
     assert main(["--merge", *map(str, shards), *options, "--out", str(tmp_path / "m.h5")]) == 2
