@@ -3,7 +3,8 @@
 Only the process that writes (rank 0) opens anything; the others get a log whose methods do
 nothing. ``metrics.jsonl`` holds one object per line, each with ``step`` and ``kind``
 (``train``, ``val`` or ``event``). On resume, lines past the resumed step (written after the
-last checkpoint by the run that stopped) are dropped so the log reads as one run.
+last checkpoint by the run that stopped) are dropped so the log reads as one run; a new run
+in a folder whose run stopped before its first checkpoint starts the log afresh.
 """
 
 from __future__ import annotations
@@ -62,13 +63,17 @@ class RunLog:
         if not enabled:
             return
         path = out / LOG_NAME
-        if start > 0:
-            kept = [e for e in read_log(path) if e.get("step", 0) <= start]
+        if path.exists():
+            # Lines past `start` are a stopped run's, after its last checkpoint; at start 0
+            # that is all of them (a run that stopped before its first checkpoint, which
+            # this new run replaces), so the log never mixes two runs.
+            kept = [e for e in read_log(path) if e.get("step", 0) <= start] if start else []
             text = "".join(json.dumps(e) + "\n" for e in kept)
             atomic_write(path, lambda f: f.write(text.encode()))
         self.file = path.open("a")
         if tensorboard:
-            self.writer, reason = _summary_writer(out / TB_DIR, start or None)
+            # The same for TensorBoard: events at or past `start` from earlier files are void.
+            self.writer, reason = _summary_writer(out / TB_DIR, start)
             if reason:
                 self.note(reason)
         if progress:

@@ -135,6 +135,20 @@ def test_resumed_log_drops_entries_past_the_checkpoint(tmp_path):
     assert steps == [(1, 1.0), (2, 1.0), (3, 1.0), (4, 0.5)]
 
 
+def test_a_new_run_does_not_append_to_the_log_of_one_that_left_no_checkpoint(tmp_path):
+    # A run that stopped before its first checkpoint cannot be resumed, so dicc train lets a
+    # new run use its folder: the log must then be the new run's alone.
+    folder = tmp_path / "run"
+    folder.mkdir()
+    crashed = RunLog(folder, enabled=True, total=5, start=0, tensorboard=False, progress=False)
+    crashed.record(10, "train", {"loss": 9.0})
+    crashed.close()
+    again = RunLog(folder, enabled=True, total=5, start=0, tensorboard=False, progress=False)
+    again.record(5, "train", {"loss": 1.0})
+    again.close()
+    assert [(e["step"], e["loss"]) for e in read_log(folder / "metrics.jsonl")] == [(5, 1.0)]
+
+
 @pytest.mark.slow
 def test_loss_falls_on_rds(tmp_path, make_rds):
     """DICC fits a fixed batch of two RDS frames (full-frame crops, no augmentation)."""
