@@ -20,6 +20,7 @@ from dicc.files import atomic_write
 from dicc.hub import checkpoint
 from dicc.models.registry import build_model
 from dicc.train.config import CONFIG_NAME, TrainConfig, to_toml
+from dicc.train.run_log import LOG_NAME
 
 STATE_NAME = "last" + checkpoint.STATE_SUFFIX
 LOCK_NAME = ".lock"
@@ -158,6 +159,12 @@ def prepare_folder(cfg: TrainConfig, is_main: bool) -> dict[str, Any] | None:
     there; the resume state when resuming."""
     out = Path(cfg.out)
     if cfg.resume:
+        if not (out / STATE_NAME).exists() and (out / LOG_NAME).exists():
+            raise UsageError(
+                f"--resume {out}: its run stopped before its first checkpoint, so there is "
+                f"nothing to resume; run the same dicc train command with --out {out} again "
+                "(a new run replaces the stopped one)"
+            )
         state = checkpoint.load_state(out / STATE_NAME)
         saved, wanted = state.get("config", {}), cfg.to_dict()
         for key in ("model", "model_options", "max_disp"):

@@ -19,6 +19,7 @@ from dicc.train.config import (
     read_file,
     to_toml,
 )
+from dicc.train.session import prepare_folder
 
 
 def _args(*argv: str):
@@ -129,6 +130,18 @@ def test_resume_takes_the_runs_config_and_resets_session_settings(tmp_path):
         resolve(_args("--resume", str(run), "--config", "x.toml"))
     with pytest.raises(UsageError, match="no config.toml"):
         for_resume(tmp_path)
+
+
+def test_resume_of_a_run_that_left_no_checkpoint_says_to_start_it_again(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text('{"step": 10, "kind": "train"}\n')
+    cfg = TrainConfig(data="a.h5", out=str(run), resume=str(run))
+    with pytest.raises(UsageError, match="stopped before its first checkpoint"):
+        prepare_folder(cfg, is_main=True)
+    (run / "metrics.jsonl").unlink()  # not a run folder at all: the checkpoint module says so
+    with pytest.raises(UsageError, match="no resume state"):
+        prepare_folder(cfg, is_main=True)
 
 
 def test_max_disp_not_set_is_none_and_round_trips_through_toml(tmp_path):
