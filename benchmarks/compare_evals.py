@@ -37,19 +37,19 @@ def frame_names(result: dict) -> list[str]:
 
 def table(results: list[tuple[str, dict]], region: str, metrics: list[str]) -> str:
     """Markdown: one row per model, each metric pooled with its interval, then A - first."""
-    head = ["model", *metrics, *(f"Δ{m} vs {results[0][0]}" for m in metrics[:1])]
+    head = ["model", *metrics, f"Δ{metrics[0]} vs {results[0][0]}"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    base = {m: per_frame(results[0][1], region, m) for m in metrics}
-    for label, result in results:
+    base_values, base_pixels = per_frame(results[0][1], region, metrics[0])
+    for index, (label, result) in enumerate(results):
         cells = [label]
         for m in metrics:
             values, pixels = per_frame(result, region, m)
             cells.append(pooled_interval(values, pixels).text(3 if m == "epe" else 2))
         values, pixels = per_frame(result, region, metrics[0])
-        if label == results[0][0]:
+        if index == 0:
             cells.append("–")
         else:
-            paired = compare(values, base[metrics[0]][0], base[metrics[0]][1])
+            paired = compare(values, base_values, base_pixels)
             verdict = {BETTER: f"{label} better", WORSE: f"{results[0][0]} better"}.get(
                 paired.verdict, paired.verdict)
             cells.append(f"{paired.difference.text(3)}: {verdict}")

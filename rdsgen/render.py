@@ -72,6 +72,7 @@ def render_views(scene: Scene, texture_left: np.ndarray,
 def render_samples(scene: Scene, texture_left: np.ndarray,
                    texture_right: np.ndarray) -> tuple[ViewSamples, ViewSamples]:
     """Z-buffer both views at subsample resolution; see the module docstring."""
+    _check_background(scene)
     top = _cyclopean_top(scene)
     seen = [_zbuffer(scene, LEFT), _zbuffer(scene, RIGHT)]
     views = []
@@ -92,16 +93,21 @@ def _subsample_weights(s: int) -> np.ndarray:
 FULL = np.ones((0, 0), np.bool_)
 
 
+def _check_background(scene: Scene) -> None:
+    """The z-buffers start unfilled: layer 0 must be an unmasked layer over the whole
+    cyclopean grid (whether it also covers each view is checked as it is projected)."""
+    back = scene.layers[0]
+    if back.mask is not None or (back.y0, back.y1, back.j0, back.j1) != (
+            0, scene.height, 0, scene.cyc_width):
+        raise ValueError("the background layer must cover the whole cyclopean view")
+
+
 def _cyclopean_top(scene: Scene) -> np.ndarray:
     """(H, Wc*S) int8: index of the nearest layer at each cyclopean subsample."""
     weights = _subsample_weights(scene.supersample)
     # No fill: the background (layer 0) covers every subsample and is drawn first.
     zbuf = np.empty((scene.height, scene.cyc_width * scene.supersample), np.float32)
     top = np.empty(zbuf.shape, np.int8)
-    back = scene.layers[0]
-    if back.mask is not None or (back.y0, back.y1, back.j0, back.j1) != (
-            0, scene.height, 0, scene.cyc_width):
-        raise ValueError("the background layer must cover the whole cyclopean view")
     for k, layer in enumerate(scene.layers):
         _draw_top(layer.disp, FULL if layer.mask is None else layer.mask, weights, layer.y0,
                   layer.j0 * scene.supersample, k, zbuf, top)
@@ -285,7 +291,8 @@ def to_pixels(view: ViewSamples, scene: Scene) -> ViewPixels:
     s = scene.supersample
     mean, hole, occ, disp, mixed = _box_filter(view.textured, view.value, view.occluded,
                                                view.layer, view.disp, s)
-    return ViewPixels(mean, _majority_disp(view, s, disp, mixed), hole, occ)
+    _majority(view.layer, view.disp, s, disp, mixed)
+    return ViewPixels(mean, disp, hole, occ)
 
 
 @_jit
@@ -325,17 +332,11 @@ def _box_filter(textured: np.ndarray, value: np.ndarray, occluded: np.ndarray,
     return mean, hole, occ, disp_mean, mixed
 
 
-def _majority_disp(view: ViewSamples, s: int, out: np.ndarray, mixed: np.ndarray) -> np.ndarray:
-    """(H, W) float32: mean disparity of each pixel's majority surface (ties: nearer), from
-    `out`, the mean of all subsamples, where `mixed` says a pixel sees several layers."""
-    _majority(view.layer, view.disp, s, out, mixed)
-    return out
-
-
 @_jit
 def _majority(layer: np.ndarray, disp: np.ndarray, s: int, out: np.ndarray,
               mixed: np.ndarray) -> None:
-    """At each `mixed` pixel, out = the mean disparity (subsamples (H, W*S)) of the layer that
+    """(H, W) float32 `out`, the mean disparity of all subsamples, becomes at each `mixed`
+    pixel (it sees several layers) the mean disparity (subsamples (H, W*S)) of the layer that
     most of its subsamples see, the nearer one (larger mean) on a tie. numpy's arithmetic,
     as first written with it: float32 sums in subsample order, divided in float64, the
     count weighted by 1e6 to rank (disparities are far below 1e6)."""
