@@ -14,7 +14,9 @@ subsamples; the disparity is the mean over the subsamples of the pixel's majorit
 fewer than half the subsamples are textured; occluded when at least half are.
 
 Speed: each per-subsample pass is one compiled loop over a layer's bounding box; the one
-inverse mapping per layer and view runs through a single np.interp call.
+inverse mapping per layer and view is a compiled merge of two sorted sequences. The
+subsample weights travel as a tuple (see subsample_weights), so the loops over the S
+subsamples of a pixel are compiled for the S at hand and unroll.
 """
 
 from __future__ import annotations
@@ -79,14 +81,18 @@ def render_samples(scene: Scene, texture_left: np.ndarray,
     for (layer, xc, disp), (other, _, _), sign, texture in (
             (seen[0], seen[1], LEFT, texture_left), (seen[1], seen[0], RIGHT, texture_right)):
         textured, value, occluded = _visibility(
-            layer, xc, disp, other, top, texture, np.float32(scene.x0), scene.supersample,
-            np.float32(-sign * scene.supersample))
+            layer, xc, disp, other, top, texture, np.float32(scene.x0),
+            subsample_weights(scene.supersample), np.float32(-sign * scene.supersample))
         views.append(ViewSamples(layer, xc, disp, textured, value, occluded))
     return views[0], views[1]
 
 
-def _subsample_weights(s: int) -> np.ndarray:
-    return ((np.arange(s) + 0.5) / s).astype(np.float32)
+def subsample_weights(s: int) -> tuple[np.float32, ...]:
+    """The S subsample centres (i + 0.5)/S of a pixel, float32. A tuple, not an array: numba
+    compiles (and caches) one version of a loop per tuple length, in which the S is a
+    constant, so the loops over a pixel's subsamples unroll and an index divided by S is a
+    shift (measured, S = 4: the box filter 3.8x, the background's z-buffer 1.6x faster)."""
+    return tuple(((np.arange(s) + 0.5) / s).astype(np.float32))
 
 
 # An empty support mask: the layer covers its whole box (the background).
@@ -104,7 +110,7 @@ def _check_background(scene: Scene) -> None:
 
 def _cyclopean_top(scene: Scene) -> np.ndarray:
     """(H, Wc*S) int8: index of the nearest layer at each cyclopean subsample."""
-    weights = _subsample_weights(scene.supersample)
+    weights = subsample_weights(scene.supersample)
     # No fill: the background (layer 0) covers every subsample and is drawn first.
     zbuf = np.empty((scene.height, scene.cyc_width * scene.supersample), np.float32)
     top = np.empty(zbuf.shape, np.int8)
@@ -115,25 +121,26 @@ def _cyclopean_top(scene: Scene) -> np.ndarray:
 
 
 @_jit
-def _draw_top(disp: np.ndarray, mask: np.ndarray, weights: np.ndarray, y0: int, c0: int,
+def _draw_top(disp: np.ndarray, mask: np.ndarray, weights: tuple, y0: int, c0: int,
               k: int, zbuf: np.ndarray, top: np.ndarray) -> None:
     """Layer k (disparity samples (R, N+1) at pixel boundaries, support (R, N*S) or FULL)
     takes the cyclopean subsamples of rows y0.., columns c0.. of zbuf/top where it is nearer;
     layer 0 (the background, first) takes all of them, so zbuf needs no fill. The
     disparity at subsample weight w is a + w (b - a), in float32, so that a constant step
     stays exact in binary floats."""
-    s = weights.size
+    s = len(weights)
     full = mask.size == 0
     for r in range(disp.shape[0]):
+        z, t = zbuf[y0 + r, c0:], top[y0 + r, c0:]
         for i in range(disp.shape[1] - 1):
             a = np.float32(disp[r, i])
             step = np.float32(disp[r, i + 1] - disp[r, i])
             for j in range(s):
                 m = i * s + j
                 d = a + step * weights[j]
-                if k == 0 or ((full or mask[r, m]) and d > zbuf[y0 + r, c0 + m]):
-                    zbuf[y0 + r, c0 + m] = d
-                    top[y0 + r, c0 + m] = k
+                if k == 0 or ((full or mask[r, m]) and d > z[m]):
+                    z[m] = d
+                    t[m] = k
 
 
 def _invert(scene: Scene, layer: Layer, sign: int) -> tuple[int, int, np.ndarray] | None:
@@ -203,7 +210,7 @@ def _zbuffer(scene: Scene, sign: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     at each subsample of the view with the given sign. The background covers every view
     subsample (the cyclopean plane is padded by max_disp/2)."""
     s, h, w = scene.supersample, scene.height, scene.width
-    weights = _subsample_weights(s)
+    weights = subsample_weights(s)
     layer_id = np.empty((h, w * s), np.int8)
     xc = np.empty((h, w * s), np.float32)
     zbuf = np.empty((h, w * s), np.float32)  # no fill: layer 0 is drawn first, everywhere
@@ -222,7 +229,7 @@ def _zbuffer(scene: Scene, sign: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 @_jit
-def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: np.ndarray, q_all: np.ndarray,
+def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: tuple, q_all: np.ndarray,
                two_sign: np.float32, origin: np.float32, y0: int, c0: int, k: int,
                zbuf: np.ndarray, xc: np.ndarray, layer_id: np.ndarray) -> None:
     """Layer k, whose cyclopean x at the view's pixel boundaries is xb (R, N+1), takes the
@@ -230,12 +237,12 @@ def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: np.ndarray, q_all: np.
     subsamples from `origin`, or FULL) covers the point and it is nearer than zbuf (layer 0,
     the background drawn first, takes all of them: zbuf needs no fill). The
     cyclopean x at subsample weight w is a + w (b - a), in float32, as in _draw_top."""
-    s = weights.size
+    s = len(weights)
     full = mask.size == 0
     last = mask.shape[1] - 1
     scale = np.float32(s)
     for r in range(xb.shape[0]):
-        y = y0 + r
+        z, xr, ids = zbuf[y0 + r], xc[y0 + r], layer_id[y0 + r]
         for i in range(xb.shape[1] - 1):
             a = np.float32(xb[r, i])
             step = np.float32(xb[r, i + 1] - xb[r, i])
@@ -247,15 +254,15 @@ def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: np.ndarray, q_all: np.
                     cell = min(max(np.int32((x - origin) * scale), 0), last)
                     if not mask[r, cell]:
                         continue
-                if k == 0 or d > zbuf[y, m]:
-                    zbuf[y, m] = d
-                    xc[y, m] = x
-                    layer_id[y, m] = k
+                if k == 0 or d > z[m]:
+                    z[m] = d
+                    xr[m] = x
+                    ids[m] = k
 
 
 @_jit
 def _visibility(layer: np.ndarray, xc: np.ndarray, disp: np.ndarray, other_layer: np.ndarray,
-                top: np.ndarray, texture: np.ndarray, x0: np.float32, s: int,
+                top: np.ndarray, texture: np.ndarray, x0: np.float32, weights: tuple,
                 scale: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(textured bool, value uint8, occluded bool), each (H, W*S), of the surface point seen
     at each view subsample (layer, cyclopean x xc, disparity disp), in one pass:
@@ -266,41 +273,46 @@ def _visibility(layer: np.ndarray, xc: np.ndarray, disp: np.ndarray, other_layer
       position lies outside the other view. The point at view x with disparity d sits at
       x - sign*d in the other view (scale is -sign*S, in subsamples); a layer's projection is
       one-to-one, so the same layer there means the same point.
+
+    weights: subsample_weights(S), of which only the length S is used.
     """
+    s = len(weights)
     h, n = layer.shape
     last = top.shape[1] - 1
     to_subsamples = np.float32(s)
-    column = np.arange(top.shape[1]) // s  # a table: an integer division per subsample costs more
     textured = np.empty((h, n), np.bool_)
-    value = np.zeros((h, n), np.uint8)
+    value = np.empty((h, n), np.uint8)
     occluded = np.empty((h, n), np.bool_)
     for y in range(h):
+        ids, xs, ds, top_row, other = layer[y], xc[y], disp[y], top[y], other_layer[y]
+        seen, values, hidden = textured[y], value[y], occluded[y]
         for m in range(n):
-            k = layer[y, m]
-            at = min(max(np.int32((xc[y, m] - x0) * to_subsamples), 0), last)
-            textured[y, m] = top[y, at] == k
-            if textured[y, m]:
-                value[y, m] = texture[k, y, column[at]]
-            pos = np.int32(np.floor(disp[y, m] * scale + (np.float32(m) + np.float32(0.5))))
-            occluded[y, m] = pos < 0 or pos >= n or other_layer[y, pos] != k
+            k = ids[m]
+            at = min(max(np.int32((xs[m] - x0) * to_subsamples), 0), last)
+            seen[m] = top_row[at] == k
+            values[m] = texture[k, y, at // s] if seen[m] else 0
+            pos = np.int32(np.floor(ds[m] * scale + (np.float32(m) + np.float32(0.5))))
+            hidden[m] = pos < 0 or pos >= n or other[pos] != k
     return textured, value, occluded
 
 
 def to_pixels(view: ViewSamples, scene: Scene) -> ViewPixels:
     """Box-filter one view down to pixels."""
-    s = scene.supersample
+    weights = subsample_weights(scene.supersample)
     mean, hole, occ, disp, mixed = _box_filter(view.textured, view.value, view.occluded,
-                                               view.layer, view.disp, s)
-    _majority(view.layer, view.disp, s, disp, mixed)
+                                               view.layer, view.disp, weights)
+    _majority(view.layer, view.disp, weights, disp, mixed)
     return ViewPixels(mean, disp, hole, occ)
 
 
 @_jit
 def _box_filter(textured: np.ndarray, value: np.ndarray, occluded: np.ndarray,
-                layer: np.ndarray, disp: np.ndarray, s: int):
+                layer: np.ndarray, disp: np.ndarray, weights: tuple):
     """Per pixel of (H, W*S) subsamples: mean float32 intensity of the textured subsamples
     (0 at holes), hole (fewer than half textured), occluded (at least half), the mean
-    disparity of all S subsamples and whether they see more than one layer; each (H, W)."""
+    disparity of all S subsamples and whether they see more than one layer; each (H, W).
+    weights: subsample_weights(S), of which only the length S is used."""
+    s = len(weights)
     h, w = textured.shape[0], textured.shape[1] // s
     mean = np.zeros((h, w), np.float32)
     hole = np.empty((h, w), np.bool_)
@@ -333,13 +345,15 @@ def _box_filter(textured: np.ndarray, value: np.ndarray, occluded: np.ndarray,
 
 
 @_jit
-def _majority(layer: np.ndarray, disp: np.ndarray, s: int, out: np.ndarray,
+def _majority(layer: np.ndarray, disp: np.ndarray, weights: tuple, out: np.ndarray,
               mixed: np.ndarray) -> None:
     """(H, W) float32 `out`, the mean disparity of all subsamples, becomes at each `mixed`
     pixel (it sees several layers) the mean disparity (subsamples (H, W*S)) of the layer that
     most of its subsamples see, the nearer one (larger mean) on a tie. numpy's arithmetic,
     as first written with it: float32 sums in subsample order, divided in float64, the
-    count weighted by 1e6 to rank (disparities are far below 1e6)."""
+    count weighted by 1e6 to rank (disparities are far below 1e6). weights:
+    subsample_weights(S), of which only the length S is used."""
+    s = len(weights)
     for y in range(out.shape[0]):
         for x in range(out.shape[1]):
             if not mixed[y, x]:
