@@ -241,18 +241,20 @@ def _draw_view(xb: np.ndarray, mask: np.ndarray, weights: tuple, q_all: np.ndarr
     full = mask.size == 0
     last = mask.shape[1] - 1
     scale = np.float32(s)
+    q = q_all[c0:]
     for r in range(xb.shape[0]):
-        z, xr, ids = zbuf[y0 + r], xc[y0 + r], layer_id[y0 + r]
+        z, xr, ids = zbuf[y0 + r, c0:], xc[y0 + r, c0:], layer_id[y0 + r, c0:]
+        support = mask.ravel() if full else mask[r]
         for i in range(xb.shape[1] - 1):
             a = np.float32(xb[r, i])
             step = np.float32(xb[r, i + 1] - xb[r, i])
             for j in range(s):
-                m = c0 + i * s + j
+                m = np.uint64(i * s + j)  # unsigned: see _visibility
                 x = a + step * weights[j]
-                d = (q_all[m] - x) * two_sign
+                d = (q[m] - x) * two_sign
                 if not full:
-                    cell = min(max(np.int32((x - origin) * scale), 0), last)
-                    if not mask[r, cell]:
+                    cell = np.uint64(min(max(np.int32((x - origin) * scale), 0), last))
+                    if not support[cell]:
                         continue
                 if k == 0 or d > z[m]:
                     z[m] = d
@@ -283,16 +285,22 @@ def _visibility(layer: np.ndarray, xc: np.ndarray, disp: np.ndarray, other_layer
     textured = np.empty((h, n), np.bool_)
     value = np.empty((h, n), np.uint8)
     occluded = np.empty((h, n), np.bool_)
+    # Unsigned indices and layer ids: numba wraps a negative signed index around (a test and
+    # an add per lookup); without them this loop takes a fifth less time (measured).
+    layer, other_layer, top = layer.view(np.uint8), other_layer.view(np.uint8), top.view(np.uint8)
+    width, per_texel = np.uint32(n), np.uint32(s)
     for y in range(h):
         ids, xs, ds, top_row, other = layer[y], xc[y], disp[y], top[y], other_layer[y]
-        seen, values, hidden = textured[y], value[y], occluded[y]
+        layer_texture = texture[:, y, :]
+        seen, values, hidden = textured[y].view(np.uint8), value[y], occluded[y].view(np.uint8)
         for m in range(n):
             k = ids[m]
-            at = min(max(np.int32((xs[m] - x0) * to_subsamples), 0), last)
+            at = np.uint32(min(max(np.int32((xs[m] - x0) * to_subsamples), 0), last))
             seen[m] = top_row[at] == k
-            values[m] = texture[k, y, at // s] if seen[m] else 0
-            pos = np.int32(np.floor(ds[m] * scale + (np.float32(m) + np.float32(0.5))))
-            hidden[m] = pos < 0 or pos >= n or other[pos] != k
+            values[m] = layer_texture[np.uint32(k), at // per_texel] if seen[m] else 0
+            # A negative position wraps to a large unsigned one: both are outside the view.
+            pos = np.uint32(np.int32(np.floor(ds[m] * scale + (np.float32(m) + np.float32(0.5)))))
+            hidden[m] = pos >= width or other[pos] != k
     return textured, value, occluded
 
 

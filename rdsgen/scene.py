@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from rdsgen.config import RDSParams
 
@@ -109,18 +110,25 @@ def _background_field(rng: np.random.Generator, kind: str, xs: np.ndarray, ys: n
             theta = rng.uniform(0, 2 * np.pi)
             a = k * np.cos(theta) * u[0] * (w / scale)
             b = k * np.sin(theta) * v[:, 0] * (h / scale) + rng.uniform(0, 2 * np.pi)
-            amp = rng.uniform(0.2, 0.6)
-            f = f + amp * (np.outer(np.cos(b), np.cos(a)) - np.outer(np.sin(b), np.sin(a)))
+            _add_wave(f, rng.uniform(0.2, 0.6), np.cos(b), np.sin(b), np.cos(a), np.sin(a))
     return f
+
+
+@njit(cache=True, nogil=True)
+def _add_wave(f: np.ndarray, amp: float, cos_b: np.ndarray, sin_b: np.ndarray,
+              cos_a: np.ndarray, sin_a: np.ndarray) -> None:
+    """f (R, N) += amp * (outer(cos_b, cos_a) - outer(sin_b, sin_a)), in place: one pass with
+    numpy's rounding (each product, then the difference, the scaling and the sum)."""
+    for r in range(f.shape[0]):
+        for i in range(f.shape[1]):
+            f[r, i] = f[r, i] + amp * (cos_b[r] * cos_a[i] - sin_b[r] * sin_a[i])
 
 
 def _fit(rng: np.random.Generator, f: np.ndarray, lo: float, hi: float,
          max_slope: float) -> np.ndarray:
     """Scale and offset the shape f into a disparity field inside [lo, hi] whose gradient
     between neighbouring samples stays below max_slope (pixels per pixel)."""
-    f_min, f_max = float(f.min()), float(f.max())
-    gx = float(np.abs(np.diff(f, axis=1)).max(initial=0.0))
-    gy = float(np.abs(np.diff(f, axis=0)).max(initial=0.0))
+    f_min, f_max, gx, gy = _extent(f)
     limits = [np.inf]
     if f_max > f_min:
         limits.append((hi - lo) / (f_max - f_min))
@@ -129,8 +137,34 @@ def _fit(rng: np.random.Generator, f: np.ndarray, lo: float, hi: float,
     amp = min(limits)
     amp = 0.0 if not np.isfinite(amp) else amp * rng.uniform(0.25, 1.0)
     offset = rng.uniform(lo - amp * f_min, hi - amp * f_max)
-    # Float rounding of the two ends must not leave the requested range.
-    return np.clip(offset + amp * f, lo, hi)
+    return _scale_into(f, offset, amp, lo, hi)
+
+
+@njit(cache=True, nogil=True)
+def _extent(f: np.ndarray) -> tuple[float, float, float, float]:
+    """(min, max, largest |step| along x, along y) of f (R, N), in one pass; a step is 0
+    where f has a single column or row."""
+    lo, hi, gx, gy = np.inf, -np.inf, 0.0, 0.0
+    for r in range(f.shape[0]):
+        for i in range(f.shape[1]):
+            v = f[r, i]
+            lo, hi = min(lo, v), max(hi, v)
+            if i > 0:
+                gx = max(gx, abs(v - f[r, i - 1]))
+            if r > 0:
+                gy = max(gy, abs(v - f[r - 1, i]))
+    return lo, hi, gx, gy
+
+
+@njit(cache=True, nogil=True)
+def _scale_into(f: np.ndarray, offset: float, amp: float, lo: float, hi: float) -> np.ndarray:
+    """offset + amp * f, clipped to [lo, hi] (float rounding of the two ends must not leave
+    the requested range); (R, N) float64, one pass."""
+    out = np.empty(f.shape)
+    for r in range(f.shape[0]):
+        for i in range(f.shape[1]):
+            out[r, i] = min(max(offset + amp * f[r, i], lo), hi)
+    return out
 
 
 def _object(rng: np.random.Generator, params: RDSParams, x0: int, wc: int,
