@@ -97,9 +97,23 @@ def _dots(rng: np.random.Generator, params: RDSParams, shape: tuple[int, int, in
     grid = _cell_grid(shape, params.dot_size)
     steps = params.dot_levels - 1
     level = rng.integers(1, steps + 1, size=grid)
-    level[rng.random(grid) >= params.dot_density] = 0
+    draws = rng.random(grid)
     lut = np.round(INTENSITY_MIN + (INTENSITY_MAX - INTENSITY_MIN) * np.arange(steps + 1) / steps)
-    return _cells(lut.astype(np.uint8)[level], params.dot_size, shape, rng)
+    cells = _dot_cells(level, draws, params.dot_density, lut.astype(np.uint8))
+    return _cells(cells, params.dot_size, shape, rng)
+
+
+@njit(cache=True, nogil=True)
+def _dot_cells(level: np.ndarray, draws: np.ndarray, density: float,
+               lut: np.ndarray) -> np.ndarray:
+    """lut[level], with the ground (lut[0]) where draws >= density; uint8 of level's shape.
+    One pass: numpy's masked assignment and table lookup took longer than drawing the
+    random numbers (measured, 1-px dots)."""
+    out = np.empty(level.shape, np.uint8)
+    flat_level, flat_draws, flat_out = level.ravel(), draws.ravel(), out.ravel()
+    for i in range(flat_out.size):
+        flat_out[i] = lut[0] if flat_draws[i] >= density else lut[flat_level[i]]
+    return out
 
 
 @functools.cache
@@ -126,9 +140,9 @@ def _photo_patch(rng: np.random.Generator, height: int, width: int,
     y, x = int(rng.integers(0, ih - ch + 1)), int(rng.integers(0, iw - cw + 1))
     patch = cv2.resize(image[y: y + ch, x: x + cw], (width, height), interpolation=cv2.INTER_LINEAR)
     if rng.random() < 0.5:
-        patch = patch[:, ::-1]
+        patch = cv2.flip(patch, 1)
     lut = np.round(INTENSITY_MIN + (INTENSITY_MAX - INTENSITY_MIN) * np.arange(256) / 255.0)
-    return lut.astype(np.uint8)[patch]
+    return cv2.LUT(patch, lut.astype(np.uint8))  # numpy's lut[patch], 3x faster
 
 
 def _photo2_patch(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
