@@ -94,25 +94,38 @@ def _photometric(view: ViewPixels, contrast: float, params: RDSParams,
         value = mid + contrast * (value - mid)
     if params.photometric > 0:  # draws nothing at 0: frames render as before it existed
         value = camera(value, view.hole, params.photometric, rng)
-    # An empty noise draws nothing: frames without noise render as before it existed.
-    noise = rng.normal(0.0, params.noise, value.shape) if params.noise > 0 else np.empty((0, 0))
-    return _to_uint8(value, noise, view.hole)
+    return _to_uint8(value, view.hole, params.noise, rng)
 
 
 @njit(cache=True, nogil=True)
-def _to_uint8(value: np.ndarray, noise: np.ndarray, hole: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 of float32 grey levels plus float64 noise (H, W) (or none: (0, 0)),
-    rounded half to even and kept in 1..255, 0 at holes. One pass where numpy needed five;
-    numpy's arithmetic: the noise rounded to float32 first, then added in float32."""
+def _to_uint8(value: np.ndarray, hole: np.ndarray, sigma: float,
+              rng: np.random.Generator) -> np.ndarray:
+    """(H, W) uint8 of float32 grey levels plus Gaussian noise of standard deviation sigma
+    (none drawn at 0), rounded half to even and kept in 1..255, 0 at holes.
+
+    One pass where numpy needed six, and numba's Generator draws the numbers that
+    rng.normal(0, sigma, (H, W)) would (the same ziggurat on the same bits, in C order, every
+    pixel; 0 + sigma * z is sigma * z) in half its time. numpy's arithmetic: the noise rounded
+    to float32 first, then added in float32."""
     out = np.empty(value.shape, np.uint8)
+    # Drawn in one call first: measured faster than a draw inside the loop.
+    noise = rng.standard_normal(value.shape) if sigma > 0 else np.empty((0, 0))
     for y in range(value.shape[0]):
         for x in range(value.shape[1]):
             v = value[y, x]
-            if noise.size:
-                v = v + np.float32(noise[y, x])
+            if sigma > 0:
+                v = v + np.float32(sigma * noise[y, x])
             out[y, x] = 0 if hole[y, x] else np.uint8(min(max(np.rint(v), 1.0), 255.0))
     return out
 
 
+@njit(cache=True, nogil=True)
 def _quantise(disp: np.ndarray) -> np.ndarray:
-    return (np.rint(disp / DISP_QUANTUM) * DISP_QUANTUM).astype(np.float32)
+    """(H, W) float32 disparities rounded (half to even) to multiples of DISP_QUANTUM. One
+    pass; scaling by a power of two is exact, so float32 and float64 arithmetic agree."""
+    up, down = np.float32(1 / DISP_QUANTUM), np.float32(DISP_QUANTUM)
+    out = np.empty(disp.shape, np.float32)
+    for y in range(disp.shape[0]):
+        for x in range(disp.shape[1]):
+            out[y, x] = np.rint(disp[y, x] * up) * down
+    return out

@@ -1,4 +1,4 @@
-"""The scene's and textures' compiled passes give the bits of the numpy expressions they
+"""The scene's, textures' and frame's compiled passes give the bits of the numpy expressions they
 replaced (which is what keeps every frame of a seed as it was)."""
 
 from __future__ import annotations
@@ -7,6 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rdsgen.frame import DISP_QUANTUM, _quantise, _to_uint8
 from rdsgen.scene import _add_wave, _extent, _scale_into
 from rdsgen.texture import _blow_up, _dot_cells
 
@@ -58,3 +59,29 @@ def test_dot_cells_are_the_masked_table_lookup():
     expected = level.copy()
     expected[draws >= 0.4] = 0
     assert np.array_equal(_dot_cells(level, draws, 0.4, lut), lut[expected])
+
+
+@FEW
+@given(seed=st.integers(0, 2**31), sigma=st.sampled_from([0.0, 0.5, 3.0, 8.0]))
+def test_noisy_uint8_draws_and_rounds_like_numpy(seed, sigma):
+    value = np.random.default_rng(seed).uniform(-20, 280, (7, 13)).astype(np.float32)
+    hole = np.random.default_rng(seed + 1).random((7, 13)) < 0.2
+    ours, numpys = np.random.default_rng(seed), np.random.default_rng(seed)
+    noisy = value + rng_normal(numpys, sigma, value.shape).astype(np.float32)
+    expected = np.where(hole, 0, np.clip(np.rint(noisy), 1, 255)).astype(np.uint8)
+    assert np.array_equal(_to_uint8(value, hole, sigma, ours), expected)
+    assert ours.random() == numpys.random()  # the same numbers were drawn, no more, no less
+
+
+def rng_normal(rng: np.random.Generator, sigma: float, shape: tuple[int, int]) -> np.ndarray:
+    """What the frame drew before the noise moved into _to_uint8 (nothing when sigma is 0)."""
+    return rng.normal(0.0, sigma, shape) if sigma > 0 else np.zeros(shape)
+
+
+@FEW
+@given(seed=st.integers(0, 2**31))
+def test_quantised_disparities_are_numpys(seed):
+    disp = np.random.default_rng(seed).uniform(-300, 300, (5, 9)).astype(np.float32)
+    disp[0, :3] = [0.5 * DISP_QUANTUM, 1.5 * DISP_QUANTUM, -2.5 * DISP_QUANTUM]  # ties to even
+    expected = (np.rint(disp / DISP_QUANTUM) * DISP_QUANTUM).astype(np.float32)
+    assert _quantise(disp).tobytes() == expected.tobytes()
