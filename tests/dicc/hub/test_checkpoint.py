@@ -13,6 +13,7 @@ import torch
 from safetensors.torch import save_file
 
 import dicc
+from dicc.cli import main
 from dicc.errors import UsageError
 from dicc.hub import checkpoint
 
@@ -248,7 +249,7 @@ def test_malformed_headers_are_one_line_usage_errors(tmp_path, header, expected)
     assert "\n" not in str(err.value) and "bad.safetensors" in str(err.value)
 
 
-def test_eval_refuses_a_crafted_checkpoint_in_one_line(tmp_path, rds_file):
+def test_eval_refuses_a_crafted_checkpoint_in_one_line(tmp_path, rds_file, capsys):
     crafted = {
         "nan": {"tensors": {_first_float(): _with_nan}},
         "options": {"options": [1]},
@@ -257,12 +258,16 @@ def test_eval_refuses_a_crafted_checkpoint_in_one_line(tmp_path, rds_file):
     for name, change in crafted.items():
         path = _crafted(tmp_path, name, change.get("tensors"),
                         **{k: v for k, v in change.items() if k != "tensors"})
-        proc = subprocess.run(
-            [sys.executable, "-m", "dicc", "eval", "--model", path, "--data", str(rds_file),
-             "--split", "test", "--limit", "1"], capture_output=True, text=True, timeout=120)
-        assert proc.returncode == 2, (name, proc.stderr)
-        assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
-        assert proc.stderr.startswith("dicc eval: error:") and f"{name}.safetensors" in proc.stderr
+        argv = ["eval", "--model", path, "--data", str(rds_file), "--split", "test", "--limit", "1"]
+        if name == "nan":  # the installed command once, start-up and all; the rest in-process
+            proc = subprocess.run([sys.executable, "-m", "dicc", *argv], capture_output=True,
+                                  text=True, timeout=120)
+            code, err = proc.returncode, proc.stderr
+        else:
+            code, err = main(argv), capsys.readouterr().err
+        assert code == 2, (name, err)
+        assert "Traceback" not in err and err.count("\n") == 1, err
+        assert err.startswith("dicc eval: error:") and f"{name}.safetensors" in err
 
 
 @pytest.mark.parametrize("name", ["ssd", "sgbm"])

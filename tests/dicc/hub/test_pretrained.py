@@ -2,6 +2,8 @@
 accuracy measured when they were shipped, on fresh rdsgen frames they never saw (another seed
 than the training set's)."""
 
+import functools
+
 import pytest
 import torch
 
@@ -32,7 +34,11 @@ MEASURED = {
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
 
 
-def _score(model: torch.nn.Module, domain: str) -> dict[str, float]:
+@functools.cache
+def _score(name: str, domain: str) -> dict[str, float]:
+    """Pooled metrics of shipped model `name` on the FRAMES frames of `domain` (computed once
+    per session: the tests below ask for dicc-rds on random dots twice)."""
+    model = dicc.load_pretrained(name).eval()
     params = DOMAINS[domain]
     pooled = metrics.PooledMetrics()
     for i in range(FRAMES):
@@ -52,13 +58,13 @@ def test_every_measured_checkpoint_is_shipped():
 
 @pytest.mark.parametrize(("name", "domain"), sorted(MEASURED))
 def test_shipped_checkpoint_keeps_its_measured_accuracy(name, domain):
-    result = _score(dicc.load_pretrained(name).eval(), domain)
+    result = _score(name, domain)
     for key, value in MEASURED[name, domain].items():
         assert abs(result[key] - value) <= MARGIN[key], (key, result[key], value)
 
 
 def test_dicc_rds_matches_fresh_random_dots():
-    assert _score(dicc.load_pretrained("dicc-rds").eval(), "rds")["bad_3"] < 10.0
+    assert _score("dicc-rds", "rds")["bad_3"] < 10.0
 
 
 def test_unknown_pretrained_name_lists_the_shipped_ones():
