@@ -28,7 +28,7 @@ demo: $(STAMP)
 	$(VENV)/bin/dicc eval --model dicc-rds --data out/demo.h5 --split test --out out/demo-eval.json
 	$(VENV)/bin/dicc predict --data motorcycle --model dicc-rds --out out/motorcycle.png --entropy
 
-# The suite in worker processes (pytest-xdist: one per core, at most 4; tests/conftest.py
+# The suite in worker processes (pytest-xdist: one per core, at most 4; the root conftest.py
 # shares the cores' torch threads among them), so that it stays inside 15 minutes on 2 cores.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -37,7 +37,7 @@ MARGIN = {"epe": 0.05, "bad_3": 0.5}
 @functools.cache
 def _score(name: str, domain: str) -> dict[str, float]:
     """Pooled metrics of shipped model `name` on the FRAMES frames of `domain` (computed once
-    per session: the tests below ask for dicc-rds on random dots twice)."""
+    per test process: the tests below ask for dicc-rds on random dots twice)."""
     model = dicc.load_pretrained(name).eval()
     params = DOMAINS[domain]
     pooled = metrics.PooledMetrics()
