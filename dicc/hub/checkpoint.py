@@ -164,6 +164,18 @@ def read_sidecar(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def labelled_data(sidecar: dict[str, Any]) -> dict[str, Any] | None:
+    """The dataset fingerprint of the labelled data a checkpoint learned from: its own
+    ``dataset``, or, for one that ``dicc adapt`` wrote (whose frames had no labels), its
+    base's, as the adaptation recorded it (None where that was not recorded)."""
+    adaptation = sidecar.get("adaptation")
+    if isinstance(adaptation, dict):
+        dataset = (adaptation.get("from") or {}).get("dataset")
+    else:
+        dataset = sidecar.get("dataset")
+    return dataset if isinstance(dataset, dict) else None
+
+
 def _short(value: Any, limit: int = 60) -> str:
     """``repr(value)`` cut to `limit` characters, so that a crafted value keeps one line."""
     text = repr(value)

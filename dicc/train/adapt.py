@@ -343,8 +343,9 @@ def save(loaded: LoadedModel, cfg: AdaptConfig, frames: StereoDataset,
         "mode": cfg.mode, "status": result.status, "steps": result.step,
         "photometric_before": result.before, "photometric_after": result.after,
         "scored_frames": result.scored_frames,
+        # What a report says the adapted model was trained on.
         "from": {"spec": portable_config(cfg)["model"], "id": origin.get("id"),
-                 "command": origin.get("command")},
+                 "command": origin.get("command"), "dataset": checkpoint.labelled_data(origin)},
     }
     try:
         checkpoint.save_checkpoint(

@@ -14,7 +14,7 @@ from typing import Any
 import torch
 
 from dicc.errors import UsageError
-from dicc.hub.checkpoint import available_pretrained
+from dicc.hub.checkpoint import available_pretrained, labelled_data
 from dicc.hub.resolve import PRETRAINED, LoadedModel, resolve_model
 
 USER_SOURCES = ("factory", "torchscript", "onnx", "python")
@@ -26,7 +26,8 @@ class Entry:
     """One model of the report. ``loaded`` is None when it is not available, and then
     ``missing`` says how to get it. ``trained_on``: ``rds`` (random dots), ``photo``
     (rdsgen's photo texture), ``nothing`` (SSD, SGBM), another dataset's name, or
-    ``unknown``; ``train_params``: the rdsgen parameters of its training data."""
+    ``unknown``; ``train_params``: the rdsgen parameters of its training data; ``adapted_on``:
+    the domain of the frames ``dicc adapt`` updated it on without labels ("" if none)."""
 
     spec: str
     loaded: LoadedModel | None = None
@@ -34,6 +35,7 @@ class Entry:
     trained_on: str = "unknown"
     train_params: dict[str, Any] | None = None
     label: str = ""  # the row name (--model-label); the spec when empty
+    adapted_on: str = ""
     _built: dict[int, tuple[LoadedModel, str]] = field(default_factory=dict, repr=False)
 
     @property
@@ -100,18 +102,31 @@ def build_entries(specs: list[str], device: torch.device, labels: dict[str, str]
         loaded = resolve_model(spec, None, device)
         trained_on, params = training_data(loaded)
         entries.append(Entry(spec, loaded, trained_on=trained.get(spec, trained_on),
-                             train_params=params, label=labels.get(spec, "")))
+                             train_params=params, label=labels.get(spec, ""),
+                             adapted_on=adaptation_data(loaded)))
     return entries
 
 
 def training_data(loaded: LoadedModel) -> tuple[str, dict[str, Any] | None]:
     """(domain name, rdsgen parameters or None) of the data ``loaded`` was trained on,
-    read from its checkpoint's dataset fingerprint."""
+    read from its checkpoint's dataset fingerprint; for an adapted checkpoint, from its base's
+    (the adaptation's own frames had no labels: adaptation_data names them)."""
     if loaded.source in USER_SOURCES:
         return "unknown", None  # a user's network: --trained-on says what it learned from
     if loaded.checkpoint is None:
         return "nothing", None
-    dataset = loaded.checkpoint.get("dataset") or {}
+    return _domain(labelled_data(loaded.checkpoint))
+
+
+def adaptation_data(loaded: LoadedModel) -> str:
+    """Domain name of the frames that ``dicc adapt`` updated ``loaded`` on ("" if none)."""
+    sidecar = loaded.checkpoint or {}
+    return _domain(sidecar.get("dataset"))[0] if isinstance(sidecar.get("adaptation"), dict) else ""
+
+
+def _domain(dataset: Any) -> tuple[str, dict[str, Any] | None]:
+    """(domain name, rdsgen parameters or None) of a checkpoint's dataset fingerprint."""
+    dataset = dataset if isinstance(dataset, dict) else {}
     params = dataset.get("params")
     if isinstance(params, dict) and params.get("texture") == "dots":
         return "rds", params

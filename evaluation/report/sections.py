@@ -60,7 +60,10 @@ def _num(value: float, digits: int = 2) -> str:
 
 
 def _trained(entry: Entry) -> str:
-    return TRAINED_ON.get(entry.trained_on, entry.trained_on)
+    trained = TRAINED_ON.get(entry.trained_on, entry.trained_on)
+    if entry.adapted_on:
+        trained += f", adapted on {TRAINED_ON.get(entry.adapted_on, entry.adapted_on)} (no labels)"
+    return trained
 
 
 def _missing_note(entries: list[Entry]) -> str:
@@ -192,8 +195,10 @@ def _training_mismatch(plan: Plan, entries: list[Entry]) -> str:
 # ---------------------------------------------------------------------------- 2. cross-domain
 
 
-def _seen(entry: Entry, key: str) -> bool:
-    return (entry.trained_on, key) in (("rds", "rds"), ("photo", "photo"))
+def _seen_mark(entry: Entry, key: str) -> str:
+    if entry.adapted_on == key:
+        return " (adapted)"
+    return " (own)" if (entry.trained_on, key) in (("rds", "rds"), ("photo", "photo")) else ""
 
 
 def cross_domain(plan: Plan, scores: Scores) -> Section:
@@ -208,13 +213,14 @@ def cross_domain(plan: Plan, scores: Scores) -> Section:
     ))
     domains = plan.table_domains
     described = " ".join(f"{d.label}: {d.note}." for d in domains)
-    notes = ["(own): the model's own training domain.", CI_NOTE, described,
+    notes = ["(own): the model's own training domain; (adapted): the domain whose frames "
+             "`dicc adapt` updated it on without labels.", CI_NOTE, described,
              _cell_notes(plan, scores, domains), _missing_note(plan.entries)]
     for key, title, digits in (("epe", "EPE (px)", 2), ("bad_3", "bad-3 (%)", 1)):
         rows = []
         for entry in plan.available:
             cells = [cell(scores.get((entry.spec, d.key)), key, digits=digits)
-                     + (" (own)" if _seen(entry, d.key) else "") for d in domains]
+                     + _seen_mark(entry, d.key) for d in domains]
             rows.append([entry.shown, _trained(entry), *cells])
         section.add(Table(["model", "trained on", *(d.label for d in domains)], rows,
                           caption=f"{title}, all pixels with ground truth, pooled",

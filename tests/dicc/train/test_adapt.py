@@ -10,9 +10,10 @@ import textwrap
 
 import pytest
 
+from dicc import build_model
 from dicc.errors import UsageError
 from dicc.evaluation.runner import evaluate, open_dataset
-from dicc.hub.checkpoint import read_sidecar
+from dicc.hub.checkpoint import labelled_data, read_sidecar, save_checkpoint
 from dicc.hub.resolve import resolve_model
 from dicc.train.adapt import AdaptConfig, TrainingDiverged, adapt, score
 
@@ -204,3 +205,19 @@ def test_the_checkpoint_says_how_it_was_made_and_is_never_replaced(rds_file, tmp
     assert score(saved, frames, range(1), cfg) == pytest.approx(result.after, abs=1e-6)
     with pytest.raises(UsageError, match="already exists"):
         adapt(cfg)
+
+
+def test_the_sidecar_keeps_the_labelled_data_of_the_base_through_adaptations(rds_file, tmp_path):
+    base, trained_on = tmp_path / "base", {"spec": "photo.h5", "name": "rds", "split": "train"}
+    save_checkpoint(build_model("regression", max_disp=12), base, dataset=trained_on)
+    first = _config(rds_file, model=str(base), steps=1, limit=1, out=str(tmp_path / "first"))
+    adapt(first)
+    again = _config(rds_file, model=first.out, steps=1, limit=1, out=str(tmp_path / "again"))
+    adapt(again)
+    for out in (first.out, again.out):
+        info = read_sidecar(out)
+        assert info["dataset"]["sha256_head"]  # the frames it adapted on (no labels)
+        assert info["adaptation"]["from"]["dataset"] == trained_on
+        assert labelled_data(info) == trained_on
+    assert labelled_data({"dataset": trained_on}) == trained_on  # not adapted: its own
+    assert labelled_data({"adaptation": {"from": {}}}) is None  # a base with none recorded

@@ -1,0 +1,55 @@
+"""What the report says a model was trained on, read from its checkpoint's sidecar."""
+
+from __future__ import annotations
+
+import torch
+
+from dicc.evaluation.report.models import Entry, adaptation_data, training_data
+from dicc.evaluation.report.sections import _seen_mark, _trained
+from dicc.hub.resolve import LoadedModel
+
+PHOTO = {"spec": "photo.h5", "name": "rds", "params": {"texture": "photo", "dot_size": 3}}
+DOTS = {"spec": "rds.h5", "name": "rds", "params": {"texture": "dots", "dot_size": 3}}
+MOTORCYCLE = {"spec": "motorcycle", "name": "motorcycle", "split": "test"}
+
+
+def _loaded(sidecar: dict | None, source: str = "checkpoint") -> LoadedModel:
+    return LoadedModel(None, "x", "dicc", source, 66, torch.device("cpu"), {}, True, sidecar)
+
+
+def _entry(sidecar: dict | None) -> Entry:
+    loaded = _loaded(sidecar)
+    trained_on, params = training_data(loaded)
+    return Entry("x", loaded, trained_on=trained_on, train_params=params,
+                 adapted_on=adaptation_data(loaded))
+
+
+def test_a_trained_checkpoint_is_trained_on_its_own_data():
+    entry = _entry({"dataset": DOTS})
+    assert (entry.trained_on, entry.train_params, entry.adapted_on) == ("rds", DOTS["params"], "")
+    assert _trained(entry) == "RDS (random dots)"
+    assert _seen_mark(entry, "rds") == " (own)" and _seen_mark(entry, "photo") == ""
+
+
+def test_an_adapted_checkpoint_is_trained_on_its_bases_data_and_adapted_on_its_own():
+    # dicc-photo adapted on Motorcycle: photo-trained, not "trained on motorcycle".
+    entry = _entry({"dataset": MOTORCYCLE, "adaptation": {"from": {"dataset": PHOTO}}})
+    assert (entry.trained_on, entry.adapted_on) == ("photo", "motorcycle")
+    assert _trained(entry) == "photo texture, adapted on motorcycle (no labels)"
+    assert _seen_mark(entry, "motorcycle") == " (adapted)"
+    assert _seen_mark(entry, "photo") == " (own)" and _seen_mark(entry, "rds") == ""
+    # Adapted on random dots: RDS is where it adapted, not its training domain.
+    dots = _entry({"dataset": DOTS, "adaptation": {"from": {"dataset": PHOTO}}})
+    assert dots.train_params == PHOTO["params"] and _seen_mark(dots, "rds") == " (adapted)"
+    assert _trained(dots) == "photo texture, adapted on RDS (random dots) (no labels)"
+
+
+def test_an_adaptation_that_did_not_record_its_base_says_unknown():
+    entry = _entry({"dataset": DOTS, "adaptation": {"from": {"spec": "old"}}})
+    assert (entry.trained_on, entry.train_params, entry.adapted_on) == ("unknown", None, "rds")
+
+
+def test_no_checkpoint_and_user_networks():
+    assert training_data(_loaded(None)) == ("nothing", None)
+    assert adaptation_data(_loaded(None)) == ""
+    assert training_data(_loaded({"dataset": DOTS}, source="factory")) == ("unknown", None)
