@@ -1,6 +1,7 @@
 """Where and in which precision a model runs: the one rule for ``--device`` and ``--precision``.
 
-Every tool (train, eval, predict, report, bench) picks its device and its autocast dtype here,
+Every tool (train, eval, predict, report, bench) picks its device and its autocast dtype here
+(the names of the precisions and their check are torch-free, in dicc.precisions),
 so that ``auto``, ``cuda`` and ``bf16`` mean the same thing everywhere.
 """
 
@@ -12,8 +13,8 @@ from contextlib import AbstractContextManager, nullcontext
 import torch
 
 from dicc.errors import UsageError
+from dicc.precisions import check_precision
 
-PRECISIONS = ("fp32", "bf16", "fp16")
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 _DEVICE = re.compile(r"(auto|cpu|cuda(:\d+)?)")
 
@@ -29,13 +30,6 @@ def pick_device(name: str, local_rank: int = 0) -> torch.device:
             raise UsageError(f"device {name!r}: torch sees no CUDA GPU; use --device cpu")
         return torch.device(name if ":" in name else f"cuda:{local_rank}")
     return torch.device(name)
-
-
-def check_precision(precision: str) -> str:
-    """`precision` if it is one of :data:`PRECISIONS`; a one-line UsageError otherwise."""
-    if precision not in PRECISIONS:
-        raise UsageError(f"unknown precision {precision!r}: choose from {', '.join(PRECISIONS)}")
-    return precision
 
 
 def autocast(device: torch.device, precision: str) -> AbstractContextManager:

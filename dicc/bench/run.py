@@ -52,7 +52,7 @@ import torch
 
 from dicc import __version__
 from dicc.bench.measure import Task, measure, measure_peak, save_pair
-from dicc.devices import PRECISIONS, pick_device
+from dicc.devices import pick_device
 from dicc.errors import UsageError
 from dicc.files import check_target, write_json
 from dicc.hub.checkpoint import read_sidecar
@@ -62,6 +62,7 @@ from dicc.hub.sources import parse_options
 from dicc.models.layers import count_parameters
 from dicc.models.registry import build_model, list_models, runs_on
 from dicc.models.stereo import round_max_disp
+from dicc.precisions import PRECISIONS
 from rdsgen import RDSParams, generate_frame
 
 # label -> (registry name, options). Chunked matching is the memory-bounded default mode;

@@ -16,8 +16,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from dicc.devices import PRECISIONS
 from dicc.errors import UsageError
+from dicc.precisions import PRECISIONS
 from dicc.train.config import (
     SCHEDULES,
     TrainConfig,
@@ -100,11 +100,11 @@ def resolve(args: argparse.Namespace) -> TrainConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    cfg = resolve(args)  # first: a bad setting is refused before torch is imported
     # Here, not at the top: every subcommand's parser is built on each call, and only the one
     # that runs should pay for importing torch and its code.
     from dicc.train.loop import TrainingDiverged, train
 
-    cfg = resolve(args)
     try:
         result = train(cfg)
     except TrainingDiverged as err:

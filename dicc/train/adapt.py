@@ -35,13 +35,14 @@ from torch import Tensor
 
 from dicc.datasets.base import StereoDataset
 from dicc.datasets.pairs import PairsDataset
-from dicc.devices import autocast, check_precision, pick_device
+from dicc.devices import autocast, pick_device
 from dicc.errors import UsageError
 from dicc.evaluation.runner import check_max_disp, check_output, open_dataset
 from dicc.hub import checkpoint
 from dicc.hub.resolve import LoadedModel, resolve_model
 from dicc.models.layers import count_parameters
 from dicc.models.stereo import StereoModel, round_max_disp
+from dicc.precisions import check_precision
 from dicc.train import session
 from dicc.train.data import fingerprint
 from dicc.train.photometric import photometric_loss

@@ -23,8 +23,8 @@ from typing import Any
 
 import tomllib
 
-from dicc.devices import check_precision
 from dicc.errors import UsageError
+from dicc.precisions import check_precision
 
 SCHEDULES = ("constant", "step", "cosine", "onecycle")
 
