@@ -8,8 +8,7 @@ import sys
 
 import pytest
 
-SUBCOMMANDS = ("train", "eval", "predict", "report", "bench", "adapt", "export", "info",
-               "robustness")
+from dicc.cli import SUBCOMMANDS
 
 
 def _loads_torch(argv: list[str]) -> tuple[int, bool]:
