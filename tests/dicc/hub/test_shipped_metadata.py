@@ -49,3 +49,12 @@ def test_shipped_header_and_sidecar_agree(name):
     # What reproduces the run: the data's fingerprint and the command that trained it.
     assert {"bytes", "sha256_head", "params"} <= set(header["dataset"])
     assert header["trained_by"].startswith("dicc train ")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_sidecar_says_how_long_it_trained(name):
+    # The training issue's sidecar contract: command, data fingerprint (above), steps and the
+    # minutes of training steps, with what the clock was shared with.
+    header, _ = _metadata(name)
+    assert 0 < header["step"] <= header["total_steps"] == header["config"]["steps"]
+    assert header["train_minutes"] > 0 and header["train_minutes_note"]
