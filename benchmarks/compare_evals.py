@@ -6,7 +6,9 @@ intervals over frames and each model's paired difference against the first.
     python benchmarks/compare_evals.py a.json b.json --region noc --metrics epe bad_3
 
 The inputs are ``dicc eval --out`` files of the same dataset and frames (checked: the same
-frame names in the same order); the table is Markdown, ready for docs/results.md.
+frame names in the same order); ``--frames N`` compares the first N frames of each, so a file
+of all 200 test frames sits beside ``--limit 100`` ones (an eval's frames do not depend on
+each other). The table is Markdown, ready for docs/results.md.
 """
 
 from __future__ import annotations
@@ -62,7 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("results", nargs="+", type=Path, help="dicc eval --out JSON files")
     parser.add_argument("--region", default="all", help="all, noc, ... (default all)")
     parser.add_argument("--metrics", nargs="+", default=["epe", "bad_1", "bad_3"])
+    parser.add_argument("--frames", type=int, default=0, metavar="N",
+                        help="compare the first N frames of each file (default 0: all)")
     args = parser.parse_args(argv)
+    if args.frames < 0:
+        parser.error(f"--frames must be 0 (all) or a positive count, got {args.frames}")
     results = []
     for path in args.results:
         try:
@@ -70,6 +76,11 @@ def main(argv: list[str] | None = None) -> int:
             frame_names(result)
         except (OSError, ValueError, KeyError, TypeError) as err:
             parser.error(f"{path}: not a readable dicc eval --out JSON ({err!r})")
+        if args.frames:
+            if len(result["per_image"]) < args.frames:
+                parser.error(f"{path}: {len(result['per_image'])} frames, fewer than "
+                             f"--frames {args.frames}")
+            result = {**result, "per_image": result["per_image"][: args.frames]}
         results.append((path.stem, result))
     names = frame_names(results[0][1])
     for path, (_, result) in zip(args.results, results, strict=True):

@@ -46,3 +46,20 @@ def test_other_frames_or_a_foreign_file_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         compare_evals.main([base, write(tmp_path, "foreign", {"rows": []})])
     assert stop.value.code == 2 and "not a readable dicc eval" in capsys.readouterr().err
+
+
+def test_frames_compares_the_first_frames_of_longer_files(tmp_path, capsys):
+    epes = [0.5 + 0.01 * i for i in range(12)]
+    longer = write(tmp_path, "longer", result(epes + [9.0, 9.0, 9.0]))
+    shorter = write(tmp_path, "shorter", result(epes))
+    with pytest.raises(SystemExit) as stop:
+        compare_evals.main([longer, shorter])
+    assert stop.value.code == 2 and "other frames" in capsys.readouterr().err
+    assert compare_evals.main([longer, shorter, "--frames", "12", "--metrics", "epe"]) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert rows[0].startswith("12 frames") and "no difference" in rows[4]
+    # The pooled EPE of the first 12 frames, not of all 15.
+    assert f"| longer | {sum(epes) / 12:.3f} [" in rows[3]
+    with pytest.raises(SystemExit) as stop:
+        compare_evals.main([longer, shorter, "--frames", "13"])
+    assert stop.value.code == 2 and "fewer than --frames 13" in capsys.readouterr().err
