@@ -74,6 +74,8 @@ PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
     "dicc-plain": ("dicc", {"matching_impl": "plain", "matching_mode": "chunked"}),
     "dicc-plain-parallel": ("dicc", {"matching_impl": "plain", "matching_mode": "parallel"}),
     "dicc-user": ("dicc", {"matching_mode": "chunked", "engine": "torch"}),
+    # The paper-cost Matching Net (issue 14's variant), measured like ``dicc``: chunked.
+    "dicc-lite": ("dicc-lite", {"matching_mode": "chunked"}),
     "dicc-norefine": ("dicc-norefine", {"matching_mode": "chunked"}),
     "dicc-refine": ("dicc-refine", {"matching_mode": "chunked"}),
     "dicc-warp": ("dicc-warp", {"matching_mode": "chunked"}),

@@ -40,6 +40,10 @@ def test_cases_are_presets_or_registry_names_with_options():
     assert case.name == "dicc" and case.compile == "default"
     assert case.options == {"matching_mode": "chunked", "chunk_size": 16}
     assert parse_case("dicc-plain").options["matching_impl"] == "plain"
+    # The variant is a preset like dicc (chunked), its registry name kept.
+    lite = parse_case("dicc-lite")
+    assert lite.name == "dicc-lite" and lite.options == {"matching_mode": "chunked"}
+    assert parse_case("dicc-lite?matching_mode=parallel").options == {"matching_mode": "parallel"}
     assert parse_case("ssd?source=features").options == {"matching_mode": "chunked",
                                                          "source": "features"}
     with pytest.raises(UsageError, match="unknown bench case 'dic'"):
