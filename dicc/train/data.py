@@ -20,12 +20,17 @@ from torch.utils.data.dataloader import default_collate
 
 from dicc.datasets import get_dataset, parse_dataset_spec
 from dicc.datasets.base import StereoDataset
+from dicc.datasets.sample import SPATIAL_KEYS
 from dicc.datasets.transforms import Compose, PhotometricAugment, RandomCrop, VerticalJitter
 from dicc.errors import UsageError
 from dicc.train.config import TrainConfig
 from dicc.train.session import worker_ignores_stop_signals
 
 BATCH_KEYS = ("left", "right", "disp", "valid")
+# Frames whose content the data fingerprint hashes: a few milliseconds each, where hashing
+# every frame would decode the whole file; with the sample count and rdsgen's params beside
+# it, that tells data sets apart.
+FINGERPRINT_FRAMES = 4
 
 
 def train_transform(cfg: TrainConfig) -> Compose:
@@ -132,8 +137,9 @@ def train_loader(
 
 
 def fingerprint(spec: str, dataset: StereoDataset) -> dict[str, Any]:
-    """What identifies the training data in a checkpoint: spec, split, size, and a digest of
-    the source (the first MiB and the size of a file; names and sizes of a folder's files)."""
+    """What identifies the training data in a checkpoint: spec, split, size, a digest of the
+    source (the first MiB and the size of a file; names and sizes of a folder's files), and
+    one of the first frames' content (:func:`frames_digest`)."""
     out: dict[str, Any] = {
         "spec": spec,
         "name": dataset.name,
@@ -146,7 +152,24 @@ def fingerprint(spec: str, dataset: StereoDataset) -> dict[str, Any]:
     _, root = parse_dataset_spec(spec)
     if root:
         out.update(_digest(Path(root)))
+    out.update(frames_digest(dataset))
     return out
+
+
+def frames_digest(dataset: StereoDataset, frames: int = FINGERPRINT_FRAMES) -> dict[str, Any]:
+    """``frames_sha256``: SHA-256 of the first `frames` untransformed samples (images,
+    disparity and masks as the loader gives them), and ``frames_hashed``. The file digest
+    changes with anything that rewrites the bytes (another compressor, rdsgen's per-frame
+    tables); this one only with the frames, so a regenerated file can be checked against the
+    data a checkpoint was trained on."""
+    digest = hashlib.sha256()
+    count = min(frames, len(dataset))
+    for index in range(count):
+        sample = dataset.load(index)
+        for key in SPATIAL_KEYS:
+            if key in sample:
+                digest.update(key.encode() + b"\0" + sample[key].numpy().tobytes())
+    return {"frames_sha256": digest.hexdigest(), "frames_hashed": count}
 
 
 def _digest(root: Path, max_files: int = 20000) -> dict[str, Any]:

@@ -85,6 +85,7 @@ def test_the_sidecar_reproduces_the_run_without_the_machines_paths(tmp_path, rds
     assert info["config"]["data"] == "data/rds.h5" and info["config"]["out"] == "runs/a"
     assert info["config"]["val_data"] == rds_file.name  # outside: only the file name
     assert info["dataset"]["spec"] == "data/rds.h5" and len(info["dataset"]["sha256_head"]) == 64
+    assert len(info["dataset"]["frames_sha256"]) == 64  # the frames' content, whatever the bytes
     assert info["step"] == 1 and info["total_steps"] == 1 and info["train_minutes"] > 0
     command = shlex.split(info["command"])
     assert command[:8] == ["dicc", "train", "--model", "dicc", "--data", "data/rds.h5",
