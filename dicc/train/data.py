@@ -27,9 +27,9 @@ from dicc.train.config import TrainConfig
 from dicc.train.session import worker_ignores_stop_signals
 
 BATCH_KEYS = ("left", "right", "disp", "valid")
-# Frames whose content the data fingerprint hashes: a few milliseconds each, where hashing
-# every frame would decode the whole file; with the sample count and rdsgen's params beside
-# it, that tells data sets apart.
+# Frames whose content the data fingerprint hashes: milliseconds each for RDS (tens for a PNG
+# benchmark), where hashing every frame would decode the whole file; with the sample count
+# and rdsgen's params beside it, that tells data sets apart.
 FINGERPRINT_FRAMES = 4
 
 
