@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # DICC on one CUDA GPU: the `dicc bench` table in fp32 (cuDNN's default TF32 convs) and bf16,
-# eager (DICC, the dicc-lite Matching Net, the user-facing call of dicc.load_pretrained and
-# the peers), then the fastest path under torch.compile with CUDA graphs, at 384x1280 and 540x960
-# with D = 192. A few minutes on an H100. Results (JSON, Markdown, logs) go to $OUT.
+# eager (DICC with its default lite Matching Net, dicc-unet with dicc 0.1's, the user-facing call
+# of dicc.load_pretrained and the peers), then the fastest path under torch.compile with CUDA
+# graphs, at 384x1280 and 540x960 with D = 192. A few minutes on an H100. Results (JSON, Markdown, logs) go to $OUT.
 #
 #   bash benchmarks/gpu.sh                                     # on the GPU machine
 #   DEVICE=cpu SIZES=48x96:12 PRECISIONS=fp32 REPEATS=1 COMPILE=none bash benchmarks/gpu.sh
@@ -44,8 +44,8 @@ PY
 # shellcheck disable=SC2086  # SIZES and PRECISIONS are word lists
 "$PYTHON" -m dicc bench --device "$DEVICE" --sizes $SIZES --precision $PRECISIONS \
   --repeats "$REPEATS" --warmup "$WARMUP" \
-  --models dicc-parallel dicc dicc-plain-parallel dicc-split "dicc-lite?matching_mode=parallel" \
-  dicc-lite dicc-user baseline3d regression sgbm \
+  --models dicc-parallel dicc dicc-plain-parallel dicc-split "dicc-unet?matching_mode=parallel" \
+  dicc-unet dicc-user baseline3d regression sgbm \
   --json "$OUT/bench-eager.json" --markdown "$OUT/bench-eager.md" 2>&1 | tee "$OUT/bench-eager.log"
 
 if [ "$COMPILE" != none ]; then
@@ -55,7 +55,7 @@ if [ "$COMPILE" != none ]; then
   "$PYTHON" -m dicc bench --device "$DEVICE" --sizes $SIZES --precision $COMPILE_PRECISIONS \
     --repeats "$REPEATS" --warmup "$WARMUP" --no-peak \
     --models dicc-plain-parallel dicc-parallel "dicc-parallel?compile=$COMPILE" \
-    "dicc-lite?matching_mode=parallel" "dicc-lite?matching_mode=parallel&compile=$COMPILE" \
+    "dicc-unet?matching_mode=parallel" "dicc-unet?matching_mode=parallel&compile=$COMPILE" \
     --json "$OUT/bench-compiled.json" --markdown "$OUT/bench-compiled.md" 2>&1 \
     | tee "$OUT/bench-compiled.log"
 fi

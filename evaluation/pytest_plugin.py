@@ -39,7 +39,8 @@ import pytest
 # inside matching_cost instead of behind it: forward's cost is matching_cost over shifts
 # 0..D'-1 (measured at 48 x 96 px: max difference 8e-9 against a tolerance of 3e-6).
 PROJECT_MODELS: dict[str, tuple[str, dict[str, Any], frozenset[str]]] = {
-    "dicc": ("dicc", {}, frozenset()),
+    "dicc": ("dicc", {}, frozenset()),  # the lite Matching Net, the default
+    "dicc-unet": ("dicc-unet", {}, frozenset()),  # the shipped DICC checkpoints' net
     "ssd-pixels": ("ssd", {"source": "pixels"}, frozenset()),
     "ssd-features": ("ssd", {"source": "features"}, frozenset()),
     "baseline3d": ("baseline3d", {}, frozenset({"permutation", "locality"})),

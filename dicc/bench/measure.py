@@ -29,7 +29,7 @@ from torch.utils.flop_counter import FlopCounterMode, conv_flop_count
 from dicc import devices
 from dicc.devices import DTYPES, synchronize
 from dicc.evaluation.metrics import compute
-from dicc.hub.checkpoint import read_sidecar, read_weights
+from dicc.hub.checkpoint import read_weights, state_mismatch
 from dicc.hub.engines import compile_engine
 from dicc.hub.resolve import resolve_model
 from dicc.models.layers import count_parameters
@@ -127,18 +127,23 @@ def load_pair(path: str, device: torch.device) -> tuple[torch.Tensor, torch.Tens
     return tuple(t.expand(1, 3, *t.shape).contiguous().to(device) for t in pair)
 
 
-def build(task: Task, device: torch.device) -> tuple[Any, int]:
-    """The model of ``task`` in eval mode on ``device`` (seed 0 weights, or the checkpoint's
-    when it is of the same model), and its parameter count."""
+def build(task: Task, device: torch.device) -> tuple[Any, int, str]:
+    """The model of ``task`` in eval mode on ``device``, its parameter count and its weights:
+    the checkpoint's (its path) when they fit its architecture (same tensors, same shapes),
+    else seed-0 weights (``seed 0``)."""
     torch.manual_seed(0)
     if task.spec:
         model = resolve_model(task.spec, round_max_disp(task.max_disp), device).model
-        return model, count_parameters(model)
+        return model, count_parameters(model), task.spec
     # As in ``dicc eval``: D = 64 searches 66 px, the next multiple of the 1/3 grid.
     model = build_model(task.name, max_disp=round_max_disp(task.max_disp), **task.options)
-    if task.checkpoint and read_sidecar(task.checkpoint)["model"] == task.name:
-        model.load_state_dict(read_weights(task.checkpoint))
-    return model.to(device).eval(), count_parameters(model)
+    weights = "seed 0"
+    if task.checkpoint:
+        state = read_weights(task.checkpoint)
+        if not state_mismatch(model, state):
+            model.load_state_dict(state)
+            weights = task.checkpoint
+    return model.to(device).eval(), count_parameters(model), weights
 
 
 class _MatchingProbe:
@@ -170,7 +175,7 @@ def measure(task: Task) -> dict[str, Any]:
         torch.backends.cudnn.benchmark = True  # fixed sizes: let cuDNN pick its fastest conv
         torch.cuda.reset_peak_memory_stats(device)
     left, right = load_pair(task.inputs, device)
-    model, params = build(task, device)
+    model, params, weights = build(task, device)
     learned = params > 0
     eager = task.engine in ("", "torch")  # the model's own Python code runs (probe, flops)
     autocast = devices.autocast(device, task.precision if learned and eager else "fp32")
@@ -213,7 +218,8 @@ def measure(task: Task) -> dict[str, Any]:
     row: dict[str, Any] = {
         "latency_ms": 1e3 * latency, "latency_min_ms": 1e3 * min(seconds), "fps": 1 / latency,
         "peak_mib": peak, "baseline_mib": baseline if device.type == "cpu" else None,
-        "params": params, "compile_s": compile_s, "device": str(device),
+        "params": params, "weights": weights if params else None, "compile_s": compile_s,
+        "device": str(device),
         "searched_disp": getattr(getattr(model, "config", None), "max_disp", task.max_disp),
     }
     if probe and probe.seconds:

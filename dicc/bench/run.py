@@ -26,7 +26,8 @@ build (export, quantization, compilation and the first call) as ``compile_s``.
 Row keys (JSON): case, name, options, compile, size, height, width, max_disp, precision,
 device, threads, latency_ms (median), latency_min_ms, fps, peak_mib (RSS high-water or CUDA max
 allocated), baseline_mib (RSS before the first forward: interpreter, torch, model and
-inputs; the table's "fwd MiB" is peak minus baseline), params, gflops (one forward),
+inputs; the table's "fwd MiB" is peak minus baseline), params, weights (``--checkpoint``'s
+path where its tensors fit the case's architecture, else ``seed 0``), gflops (one forward),
 matching_ms, matching_gflops (``matching_cost`` alone), compile_s (first compiled call, or the
 engine's build), engine, epe, bad_3 (accuracy frames), reference, speedup_vs_reference,
 max_disp_diff_px, mean_disp_diff_px, delta_epe, delta_bad_3 (against the reference), error.
@@ -74,7 +75,9 @@ PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
     "dicc-plain": ("dicc", {"matching_impl": "plain", "matching_mode": "chunked"}),
     "dicc-plain-parallel": ("dicc", {"matching_impl": "plain", "matching_mode": "parallel"}),
     "dicc-user": ("dicc", {"matching_mode": "chunked", "engine": "torch"}),
-    # The paper-cost Matching Net (issue 14's variant), measured like ``dicc``: chunked.
+    # The two Matching Nets by name, measured like ``dicc``: chunked. ``dicc`` is ``dicc-lite``
+    # since issue 14; ``dicc-unet`` is dicc 0.1's net, that of the shipped DICC checkpoints.
+    "dicc-unet": ("dicc-unet", {"matching_mode": "chunked"}),
     "dicc-lite": ("dicc-lite", {"matching_mode": "chunked"}),
     "dicc-norefine": ("dicc-norefine", {"matching_mode": "chunked"}),
     "dicc-refine": ("dicc-refine", {"matching_mode": "chunked"}),

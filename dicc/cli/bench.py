@@ -49,7 +49,8 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("--device", default="cpu", help="cpu or cuda[:N] (default cpu; SGBM is always CPU)")
     add("--quick", action="store_true", help="small sizes and kernels, 2 runs: a smoke test")
     add("--checkpoint", metavar="CKPT",
-        help="weights for the cases of the checkpoint's model (default: seed-0 weights)")
+        help="weights for the cases whose architecture they fit (the rows' weights column "
+             "says which; the others keep seed-0 weights)")
     add("--json", metavar="FILE", help="write the results as JSON")
     add("--resume", action="store_true", help="keep the rows already in --json, measure the rest")
     add("--markdown", metavar="FILE", help="refresh the marked section of this Markdown file")

@@ -11,10 +11,11 @@ import argparse
 from dataclasses import dataclass, field
 
 # The paper's counts (Tables "Computational resource comparison" and "Quantitative results
-# on SceneFlow"), keyed by (model, part).
+# on SceneFlow"), keyed by (model, part); its DICC stands beside both Matching Nets (``dicc``
+# is ``dicc-lite``, sized by the paper's cost per level rather than by its parameters).
 PAPER_PARAMS: dict[tuple[str, str], float] = {
-    ("dicc", "total"): 1.70e6,
-    ("dicc", "matching"): 1.16e6,
+    **{(name, "total"): 1.70e6 for name in ("dicc", "dicc-unet", "dicc-lite")},
+    **{(name, "matching"): 1.16e6 for name in ("dicc", "dicc-unet", "dicc-lite")},
     ("baseline3d", "total"): 4.26e6,
     ("baseline3d", "matching"): 3.84e6,
 }

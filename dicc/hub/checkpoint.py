@@ -161,7 +161,24 @@ def read_sidecar(path: str | Path) -> dict[str, Any]:
     if not isinstance(data.get("options", {}), dict):
         raise UsageError(f"checkpoint metadata of {source}: options must be a JSON object, got "
                          f"{_short(data['options'])}; {_DAMAGED}")
-    return data
+    return _with_options_it_predates(data)
+
+
+# Architecture options whose default changed after checkpoints were written without them: a
+# checkpoint that does not name one was saved before the option existed and holds the value
+# every model had then (``matching_net``: all DICC checkpoints of dicc 0.1 hold the U-Net).
+_BEFORE_OPTION: dict[str, Any] = {"matching_net": "unet"}
+
+
+def _with_options_it_predates(data: dict[str, Any]) -> dict[str, Any]:
+    """`data` with the :data:`_BEFORE_OPTION` values its model takes and its options lack."""
+    try:
+        takes = model_options(data["model"])
+    except UsageError:
+        return data  # an unknown model: _build names it
+    options = data.get("options", {})
+    missing = {k: v for k, v in _BEFORE_OPTION.items() if k in takes and k not in options}
+    return {**data, "options": {**options, **missing}} if missing else data
 
 
 def labelled_data(sidecar: dict[str, Any]) -> dict[str, Any] | None:
@@ -371,7 +388,7 @@ def init_from(model: nn.Module, source: str, strict: bool = True) -> str:
     if problems and strict:
         raise UsageError(
             f"--init {source} ({info['model']}) does not fit model {name}: {problems}; "
-            "use a checkpoint of the same architecture, or set init_strict=false"
+            f"{_same_architecture_hint(info, model)}, or set init_strict=false"
         )
     own = model.state_dict()
     fitting = {k: v for k, v in state.items() if k in own and _fits(own[k], v)}
@@ -380,6 +397,17 @@ def init_from(model: nn.Module, source: str, strict: bool = True) -> str:
     model.load_state_dict(fitting, strict=False)
     note = f"initialised {len(fitting)}/{len(own)} tensors from {stem} ({info['model']})"
     return note + (f"; kept fresh: {problems}" if problems else "")
+
+
+def _same_architecture_hint(info: dict[str, Any], model: nn.Module) -> str:
+    """How to build the architecture of checkpoint `info` when it differs from `model`'s in
+    its Matching Net (a DICC of dicc 0.1 into today's default), else the general advice."""
+    theirs = info.get("options", {}).get("matching_net")
+    mine = getattr(getattr(model, "config", None), "matching_net", None)
+    if theirs and mine and theirs != mine:
+        return (f"it holds the {theirs!r} Matching Net and the model the {mine!r}: train "
+                f"--model dicc-{theirs} (or --set model_options.matching_net={theirs})")
+    return "use a checkpoint of the same architecture"
 
 
 # ---------------------------------------------------------------------------- training state

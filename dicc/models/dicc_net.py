@@ -7,11 +7,17 @@ Registry names and what their Refine Net sees (``refine`` option):
 - ``dicc-norefine``: no refine net, ``disp`` is the upsampled soft-argmin;
 - ``dicc-refine``: refine net on the disparity and left image only;
 - ``dicc-warp``: refine net with the right image warped by the coarse disparity;
-- ``dicc-lite``: ``dicc`` with the ``lite`` Matching Net (the ablation of the network's cost).
+- ``dicc-unet``: ``dicc`` with the ``unet`` Matching Net, the default of dicc 0.1 and the net
+  of every checkpoint shipped with it;
+- ``dicc-lite``: ``dicc`` with the ``lite`` Matching Net fixed (the name it was measured under).
 
 ``matching_net`` picks the network on the concatenated pair (an architecture: other weights):
-``unet`` (default, dicc.models.unet.UNet) or ``lite`` (dicc.models.lite_unet.LiteUNet, the
-paper's stated per-shift cost); every name takes it, ``dicc-lite`` fixes it.
+``lite`` (default, dicc.models.lite_unet.LiteUNet, the paper's stated per-shift cost) or
+``unet`` (dicc.models.unet.UNet, 3.9x its work per level); every name takes it, ``dicc-unet``
+and ``dicc-lite`` fix it. ``lite`` became the default because it matched ``unet``'s accuracy
+within the run-to-run spread at equal training budget and runs the whole forward about 2x
+faster (docs/models.md, "Accuracy at equal training budget"). A checkpoint whose options do
+not name ``matching_net`` predates the option and holds a ``unet`` (dicc.hub.checkpoint).
 
 ``matching_impl`` picks how the Matching Net runs (same weights, same result up to float
 rounding, see dicc.models.matching): ``fast`` (default), ``split`` or ``plain``.
@@ -42,7 +48,7 @@ class DICCConfig(PerShiftConfig):
     name: str = "dicc"
     refine: str = "entropy"
     matching_impl: str = "fast"
-    matching_net: str = "unet"
+    matching_net: str = "lite"
 
     def __post_init__(self) -> None:
         super().__post_init__()

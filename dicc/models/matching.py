@@ -24,10 +24,10 @@ per-channel affine map and every property holds exactly. Train in ``parallel`` m
 ``chunked`` mode in training normalises each chunk with its own statistics, which changes the
 result with the chunk size.
 
-Where to edit the network: the U-Net, dicc.models.unet.UNet (its layers in ``__init__`` and
-:meth:`~dicc.models.unet.UNet.forward_from_first`, the network after its first conv), or the
-``lite`` variant dicc.models.lite_unet.LiteUNet (``matching_net``, ``MATCHING_NETS``; both are
-dicc.models.unet.PairNet). That is the one place: :class:`MatchingNet` only concatenates the
+Where to edit the network: the default ``lite`` Matching Net, dicc.models.lite_unet.LiteUNet,
+or dicc 0.1's U-Net, dicc.models.unet.UNet (``matching_net``, ``MATCHING_NETS``; both are
+dicc.models.unet.PairNet: their layers in ``__init__`` and ``forward_from_first``, the network
+after its first conv). That is the one place: :class:`MatchingNet` only concatenates the
 pair and runs it, and every implementation below runs the same modules, so an edit there (a
 new layer, another activation, changed weights) changes the default path too;
 tests/dicc/models/test_fast_matching.py and test_lite_matching.py keep them equal. The one
@@ -174,7 +174,7 @@ class MatchingNet(nn.Module):
     one batch of pairs; :meth:`cost` scores every shift, by one of ``MATCHING_IMPLS``.
     """
 
-    def __init__(self, feature_channels: int = 32, net: str = "unet") -> None:
+    def __init__(self, feature_channels: int = 32, net: str = "lite") -> None:
         super().__init__()
         if net not in MATCHING_NETS:
             raise ValueError(f"unknown matching net {net!r}: use one of "

@@ -1,12 +1,12 @@
 """One registry over every model: ``build_model(name, max_disp=..., **options)``.
 
 Names: ``dicc`` (full model, refine with entropy), ``dicc-norefine``, ``dicc-refine`` (refine
-without entropy), ``dicc-warp`` (refine with the warped right image), ``dicc-lite`` (the
-``lite`` Matching Net, dicc.models.lite_unet), ``baseline3d``, ``ssd``,
-``regression`` and ``sgbm`` (OpenCV's semi-global matching, no weights). Each name fixes some
-options (the DICC variants fix ``refine``, ``dicc-lite`` also ``matching_net``); passing such
-an option is allowed only with the value the name fixes, so that
-``build_model(**model.config_dict())`` round-trips.
+without entropy), ``dicc-warp`` (refine with the warped right image), ``dicc-unet`` (the
+``unet`` Matching Net, dicc 0.1's default), ``dicc-lite`` (the ``lite`` one, today's default),
+``baseline3d``, ``ssd``, ``regression`` and ``sgbm`` (OpenCV's semi-global matching, no
+weights). Each name fixes some options (the DICC variants fix ``refine``, ``dicc-unet`` and
+``dicc-lite`` also ``matching_net``); passing such an option is allowed only with the value
+the name fixes, so that ``build_model(**model.config_dict())`` round-trips.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ _MODELS: dict[str, tuple[type[StereoModel], type[ModelConfig], dict[str, Any]]] 
     "dicc-norefine": (DICC, DICCConfig, {"refine": "none"}),
     "dicc-refine": (DICC, DICCConfig, {"refine": "plain"}),
     "dicc-warp": (DICC, DICCConfig, {"refine": "warp"}),
+    "dicc-unet": (DICC, DICCConfig, {"refine": "entropy", "matching_net": "unet"}),
     "dicc-lite": (DICC, DICCConfig, {"refine": "entropy", "matching_net": "lite"}),
     "baseline3d": (Baseline3D, Baseline3DConfig, {}),
     "ssd": (SSD, SSDConfig, {}),

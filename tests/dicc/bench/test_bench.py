@@ -9,7 +9,9 @@ import shlex
 from pathlib import Path
 
 import pytest
+import torch
 
+from dicc.bench.measure import Task, build
 from dicc.bench.report import BEGIN, END, markdown_section, ratios, text_report, update_markdown
 from dicc.bench.run import (
     COMPILE_MODES,
@@ -23,6 +25,7 @@ from dicc.bench.run import (
 )
 from dicc.cli import main
 from dicc.errors import UsageError
+from dicc.hub.checkpoint import pretrained_path, read_weights
 
 TINY = "48x96:12"
 
@@ -147,9 +150,10 @@ def test_a_real_run_measures_every_case(tiny_run):
     plain, fast = rows["dicc-plain"], rows["dicc"]
     assert fast["reference"] == "dicc-plain" and fast["speedup_vs_reference"] > 0
     assert fast["max_disp_diff_px"] < 1e-3
-    assert plain["params"] == fast["params"] == 1_668_402
-    # The plain Matching Net on a 16 x 32 grid, 4 shifts: 187,776 multiply-adds per cell.
-    assert plain["matching_gflops"] == pytest.approx(2 * 187_776 * 16 * 32 * 4 / 1e9)
+    assert plain["params"] == fast["params"] == 1_407_330  # the default, lite Matching Net
+    # Its plain path on a 16 x 32 grid, 4 shifts: 74,304 multiply-adds per cell (the layer by
+    # layer sum of test_lite_matching.py, 37,440, and the first conv at full width, 36,864).
+    assert plain["matching_gflops"] == pytest.approx(2 * 74_304 * 16 * 32 * 4 / 1e9)
     assert fast["matching_gflops"] < plain["matching_gflops"]
     assert "dicc-plain" in text_report(tiny_run)
 
@@ -239,7 +243,19 @@ def test_every_case_of_the_gpu_script_parses():
     lists = re.findall(r"--models (.*?) --json", script.replace("\\\n", " "), re.S)
     assert len(lists) == 2
     cases = [c for part in lists for c in shlex.split(part)]
-    assert "dicc-user" in cases and any(c.startswith("dicc-lite") for c in cases)
+    assert "dicc-user" in cases and any(c.startswith("dicc-unet") for c in cases)
     for case in cases:
         for mode in COMPILE_MODES:
             parse_case(case.replace("$COMPILE", mode))
+
+
+def test_checkpoint_weights_go_to_the_cases_whose_architecture_they_fit():
+    # dicc-rds holds the U-Net: the default dicc (lite) keeps seed-0 weights, and says so.
+    stem = str(pretrained_path("dicc-rds"))
+    task = {"height": 48, "width": 96, "max_disp": 24, "checkpoint": stem}
+    unet, _, weights = build(Task("dicc-unet", "dicc-unet", {}, **task), torch.device("cpu"))
+    assert weights == stem
+    shipped = read_weights(stem)
+    assert all(torch.equal(v, shipped[k]) for k, v in unet.state_dict().items())
+    _, _, weights = build(Task("dicc", "dicc", {}, **task), torch.device("cpu"))
+    assert weights == "seed 0"

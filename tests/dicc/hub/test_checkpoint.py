@@ -102,13 +102,24 @@ def test_non_finite_weights_are_never_saved(tmp_path):
 
 def test_init_names_the_tensors_that_disagree(tmp_path):
     checkpoint.save_checkpoint(dicc.build_model("baseline3d", max_disp=12), tmp_path / "b3d")
-    target = dicc.build_model("dicc", max_disp=12)
+    target = dicc.build_model("dicc-unet", max_disp=12)  # its tensor names are Baseline3D's
     with pytest.raises(UsageError) as err:
         checkpoint.init_from(target, str(tmp_path / "b3d"))
     message = str(err.value)
-    assert "\n" not in message and "(baseline3d) does not fit model dicc" in message
+    assert "\n" not in message and "(baseline3d) does not fit model dicc-unet" in message
     assert "shape differs: matching." in message and "missing: refine." in message
     assert re.search(r"and \d+ more", message)  # a long list is cut to keep one line
+
+
+def test_init_of_a_shipped_unet_into_the_lite_default_says_which_net_to_build():
+    with pytest.raises(UsageError) as err:
+        checkpoint.init_from(dicc.build_model("dicc", max_disp=66), "dicc-rds")
+    message = str(err.value)
+    assert "\n" not in message
+    assert ("holds the 'unet' Matching Net and the model the 'lite': train --model dicc-unet"
+            in message)
+    assert "initialised" in checkpoint.init_from(dicc.build_model("dicc-unet", max_disp=66),
+                                                 "dicc-rds")
 
 
 def test_init_across_max_disp(tmp_path):

@@ -1,5 +1,6 @@
-"""The optimised Matching Net paths (split, fast) against the plain one: MatchingNet.cost gives
-one network whichever impl runs, and the default path follows edits of the network.
+"""The optimised Matching Net paths (split, fast) against the plain one for the ``unet`` Matching
+Net (test_lite_matching.py: the same for ``lite``, the default): MatchingNet.cost gives one
+network whichever impl runs, and the default path follows edits of the network.
 
 Tolerances: fp32 costs agree within 1e-5 * max|cost| + 1e-6 and disparities within 1e-3 px
 (summing 32 + 32 channels instead of 64, folded BN: float rounding only). bf16 autocast against
@@ -24,6 +25,7 @@ from dicc.models.matching import MatchingNet, shift_right_features
 
 FP32_REL, FP32_ABS, DISP_PX = 1e-5, 1e-6, 1e-3
 BF16_COST_REL, BF16_DISP_MEAN_PX, BF16_DISP_MAX_PX = 2e-2, 0.15, 1.0
+UNET = {"matching_net": "unet"}  # the layers edited below (fuse, reduce) are UNet's
 
 
 def _close(a: torch.Tensor, b: torch.Tensor, rel: float = FP32_REL) -> bool:
@@ -115,7 +117,7 @@ def _peaked(model):
 @pytest.fixture(scope="module")
 def peaked_dicc():
     torch.manual_seed(0)
-    return _peaked(dicc.build_model("dicc", max_disp=24, matching_impl="plain"))
+    return _peaked(dicc.build_model("dicc", max_disp=24, matching_impl="plain", **UNET))
 
 
 @pytest.fixture(scope="module")
@@ -162,7 +164,8 @@ def test_bf16_autocast_stays_close_to_plain_fp32(peaked_dicc, pair, plain_output
 
 def _training_gradients(impl, pair, dtype=torch.float32):
     torch.manual_seed(0)
-    model = dicc.build_model("dicc-norefine", max_disp=12, matching_impl=impl).train().to(dtype)
+    model = dicc.build_model("dicc-norefine", max_disp=12, matching_impl=impl, **UNET)
+    model = model.train().to(dtype)
     out = model(*(image.to(dtype) for image in pair))
     (out["cost"].square().mean() + out["disp"].mean()).backward()
     return {k: p.grad.double() for k, p in model.named_parameters()}
@@ -183,12 +186,13 @@ def test_training_gradients_are_as_accurate_as_the_plain_path(impl, pair):
 
 def test_the_inference_copy_follows_weight_changes_and_stays_out_of_the_state_dict(pair):
     torch.manual_seed(0)
-    fast = _peaked(dicc.build_model("dicc-norefine", max_disp=12))
+    fast = _peaked(dicc.build_model("dicc-norefine", max_disp=12, **UNET))
     keys = set(fast.state_dict())
     with torch.no_grad():
         fast(*pair)
         torch.manual_seed(1)
-        other = _peaked(dicc.build_model("dicc-norefine", max_disp=12, matching_impl="plain"))
+        other = _peaked(dicc.build_model("dicc-norefine", max_disp=12, matching_impl="plain",
+                                         **UNET))
         fast.load_state_dict(other.state_dict())  # checkpoints load across impls
         assert set(fast.state_dict()) == keys
         assert _close(fast(*pair)["cost"], other(*pair)["cost"])
@@ -196,7 +200,7 @@ def test_the_inference_copy_follows_weight_changes_and_stays_out_of_the_state_di
 
 def test_inference_copy_folds_batchnorm():
     torch.manual_seed(0)
-    unet = _peaked(dicc.build_model("dicc-norefine", max_disp=12)).matching.unet
+    unet = _peaked(dicc.build_model("dicc-norefine", max_disp=12, **UNET)).matching.unet
     folded = unet.inference_copy(channels_last=False)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
     x = torch.randn(2, 64, 16, 16)
@@ -205,10 +209,10 @@ def test_inference_copy_folds_batchnorm():
 
 
 def test_matching_impl_is_a_checked_option():
-    model = dicc.build_model("dicc", matching_impl="split")
+    model = dicc.build_model("dicc", matching_impl="split", **UNET)
     assert dicc.build_model(**model.config_dict()).config.matching_impl == "split"
     with pytest.raises(UsageError, match="matching_impl must be one of plain, split, fast"):
-        dicc.build_model("dicc", matching_impl="quick")
+        dicc.build_model("dicc", matching_impl="quick", **UNET)
 
 
 @pytest.mark.slow
@@ -234,7 +238,7 @@ SHIFTS = [0, 1, 5, -2, 21, 22, 23, -23, 30]
 @pytest.fixture(scope="module")
 def net() -> MatchingNet:
     torch.manual_seed(0)
-    return _peaked(dicc.build_model("dicc-norefine", max_disp=12)).matching
+    return _peaked(dicc.build_model("dicc-norefine", max_disp=12, **UNET)).matching
 
 
 @pytest.fixture(scope="module")
@@ -315,12 +319,13 @@ def _change_a_weight(model: nn.Module) -> None:
         model.matching.unet.reduce[1][0].weight.mul_(-3.0)
 
 
+@pytest.mark.parametrize("matching_net", ["unet", "lite"])  # both have fuse and reduce stages
 @pytest.mark.parametrize(
     "edit", [_replace_decoder_conv, _replace_decoder_activation, _change_a_weight]
 )
-def test_the_default_path_follows_an_edit_of_the_network(features, edit):
+def test_the_default_path_follows_an_edit_of_the_network(features, edit, matching_net):
     torch.manual_seed(0)
-    model = dicc.build_model("dicc-norefine", max_disp=12).eval()
+    model = dicc.build_model("dicc-norefine", max_disp=12, matching_net=matching_net).eval()
     assert model.matching_impl == "fast"  # the default
     with torch.no_grad():
         _peaked(model)

@@ -1,25 +1,28 @@
-"""The ``lite`` Matching Net (dicc.models.lite_unet, ``dicc-lite``): its plain, split and fast
-paths are one network, it is selectable and reloads by itself, and its cost per disparity level
+"""The ``lite`` Matching Net (dicc.models.lite_unet, the default): its plain, split and fast
+paths are one network, it is selectable and reloads by itself (checkpoints older than the option
+load as the ``unet`` they hold), and its cost per disparity level
 is what dicc.models.flops says (docs/models.md) and below the paper's 5.4 GFLOPs.
 
 Tolerance as in test_fast_matching.py: fp32 costs within 1e-5 * max|cost| + 1e-6.
 """
 
 import copy
-import subprocess
-import sys
+import json
 
 import pytest
 import torch
 import torch.nn.functional as F
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
 
 import dicc
 from dicc.errors import UsageError
-from dicc.hub.checkpoint import load_checkpoint, save_checkpoint
+from dicc.hub.checkpoint import load_checkpoint, pretrained_path, read_sidecar, save_checkpoint
 from dicc.models.flops import PAPER_GFLOPS, matching_cost, per_level
 from dicc.models.layers import count_parameters
 from dicc.models.lite_unet import LiteUNet
 from dicc.models.matching import MatchingNet, shift_right_features
+from dicc.models.unet import UNet
 
 FP32_REL, FP32_ABS = 1e-5, 1e-6
 WIDTH = 24
@@ -150,17 +153,42 @@ def test_the_lite_models_outputs_match_the_plain_path(pair):
     assert (outs["fast"]["disp"] - outs["plain"]["disp"]).abs().max() <= 1e-3
 
 
-def test_the_variant_is_an_option_of_every_dicc_name_and_dicc_lite_fixes_it():
+def test_lite_is_the_default_and_dicc_unet_and_dicc_lite_fix_the_net():
     lite = dicc.build_model("dicc-lite")
     assert lite.config.matching_net == "lite" and lite.config.refine == "entropy"
     assert isinstance(lite.matching.unet, LiteUNet)
-    assert count_parameters(lite) == count_parameters(dicc.build_model("dicc", matching_net="lite"))
-    assert dicc.build_model("dicc-norefine", matching_net="lite").refine is None
-    assert dicc.build_model("dicc").config.matching_net == "unet"  # the default is unchanged
+    default = dicc.build_model("dicc")
+    assert default.config.matching_net == "lite" and isinstance(default.matching.unet, LiteUNet)
+    assert count_parameters(lite) == count_parameters(default)
+    unet = dicc.build_model("dicc-unet")
+    assert unet.config.matching_net == "unet" and isinstance(unet.matching.unet, UNet)
+    assert count_parameters(unet) == count_parameters(dicc.build_model("dicc", matching_net="unet"))
+    assert dicc.build_model("dicc-norefine", matching_net="unet").refine is None
     with pytest.raises(UsageError, match="fixes matching_net='lite'"):
         dicc.build_model("dicc-lite", matching_net="unet")
+    with pytest.raises(UsageError, match="fixes matching_net='unet'"):
+        dicc.build_model("dicc-unet", matching_net="lite")
     with pytest.raises(UsageError, match="matching_net must be one of unet, lite, got 'tiny'"):
         dicc.build_model("dicc", matching_net="tiny")
+
+
+def test_a_checkpoint_that_predates_the_option_loads_as_the_unet_it_holds(tmp_path):
+    # dicc 0.1 wrote no matching_net: every DICC checkpoint of then (the shipped ones too)
+    # holds the U-Net, which is no longer the default.
+    old = dicc.build_model("dicc-norefine", max_disp=24, matching_net="unet")
+    path = save_checkpoint(old, tmp_path / "old")
+    header = read_sidecar(path)
+    del header["options"]["matching_net"]
+    tensors = load_file(path)
+    save_file(tensors, path, metadata={"dicc": json.dumps(header)})
+    (tmp_path / "old.json").write_text(json.dumps(header))
+    loaded = load_checkpoint(tmp_path / "old")
+    assert loaded.config.matching_net == "unet" and isinstance(loaded.matching.unet, UNet)
+    assert all(torch.equal(loaded.state_dict()[k], v) for k, v in tensors.items())
+    stem = pretrained_path("dicc-rds")
+    with safe_open(f"{stem}.safetensors", framework="pt") as handle:
+        assert "matching_net" not in json.loads(handle.metadata()["dicc"])["options"]
+    assert isinstance(load_checkpoint(stem).matching.unet, UNet)
 
 
 def test_a_checkpoint_of_the_variant_reloads_by_itself(tmp_path):
@@ -226,16 +254,3 @@ def test_forward_returns_the_matching_cost_of_the_lite_net(pair):
         cost = model(*pair)["cost"]
         clean = model.matching_cost(*(model.features(x) for x in pair), range(cost.shape[1]))
     assert cost.std() > 0.5 and _close(cost, clean)
-
-
-@pytest.mark.slow
-def test_the_invariance_suite_certifies_dicc_lite():
-    # Every property of dicc.evaluation.invariance_suite (shift and forward_cost included) on
-    # the variant, as a user would run it (about 40 s of CPU).
-    result = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs",
-         "dicc.evaluation.invariance_suite", "-m", "invariance", "--stereo-model", "dicc-lite"],
-        capture_output=True, text=True, timeout=900,
-    )
-    assert result.returncode == 0, result.stdout[-2000:]
-    assert "5 passed" in result.stdout

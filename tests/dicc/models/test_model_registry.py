@@ -9,8 +9,8 @@ from dicc.errors import UsageError
 from dicc.models.registry import model_options, spec_of
 
 NAMES = [
-    "dicc", "dicc-norefine", "dicc-refine", "dicc-warp", "dicc-lite", "baseline3d", "ssd",
-    "regression", "sgbm",
+    "dicc", "dicc-norefine", "dicc-refine", "dicc-warp", "dicc-unet", "dicc-lite", "baseline3d",
+    "ssd", "regression", "sgbm",
 ]
 
 
@@ -60,7 +60,7 @@ def test_config_records_runtime_changes_of_matching_mode():
 def test_model_options_lists_defaults():
     assert model_options("dicc-warp") == {
         "max_disp": 192, "matching_mode": "parallel", "chunk_size": 8, "refine": "warp",
-        "matching_impl": "fast", "matching_net": "unet",
+        "matching_impl": "fast", "matching_net": "lite",
     }
     assert model_options("baseline3d") == {"max_disp": 192}
 
