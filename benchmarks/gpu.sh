@@ -2,7 +2,8 @@
 # DICC on one CUDA GPU: the `dicc bench` table in fp32 (cuDNN's default TF32 convs) and bf16,
 # eager (DICC with its default lite Matching Net, dicc-unet with dicc 0.1's, the user-facing call
 # of dicc.load_pretrained and the peers), then the fastest path under torch.compile with CUDA
-# graphs, at 384x1280 and 540x960 with D = 192. A few minutes on an H100. Results (JSON, Markdown, logs) go to $OUT.
+# graphs, at 384x1280 and 540x960 with D = 192. A few minutes on an H100. Results (JSON,
+# Markdown, logs) go to $OUT.
 #
 #   bash benchmarks/gpu.sh                                     # on the GPU machine
 #   DEVICE=cpu SIZES=48x96:12 PRECISIONS=fp32 REPEATS=1 COMPILE=none bash benchmarks/gpu.sh

@@ -56,7 +56,7 @@ def _flops(run) -> int:
 def matching_cost(net: str, grid: tuple[int, int] = GRID) -> MatchingCost:
     """FLOPs of Matching Net ``net`` (a ``MATCHING_NETS`` name) on a ``grid`` (h, w) feature
     pair, one shift (0: a shift changes which columns are zero, not the work)."""
-    model = MatchingNet(FEATURE_CHANNELS, net).eval()
+    model = MatchingNet(net, FEATURE_CHANNELS).eval()
     left, right = torch.rand(2, 1, FEATURE_CHANNELS, *grid)
     first = model.unet.first_layer
     split = ShiftedPairConv(first.weight, first.bias, left, right, [0])

@@ -174,7 +174,8 @@ class MatchingNet(nn.Module):
     one batch of pairs; :meth:`cost` scores every shift, by one of ``MATCHING_IMPLS``.
     """
 
-    def __init__(self, feature_channels: int = 32, net: str = "lite") -> None:
+    def __init__(self, net: str, feature_channels: int = 32) -> None:
+        # No default net: DICCConfig.matching_net is the one default, passed in here.
         super().__init__()
         if net not in MATCHING_NETS:
             raise ValueError(f"unknown matching net {net!r}: use one of "
