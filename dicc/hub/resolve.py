@@ -49,10 +49,10 @@ from dicc.models.stereo import CostVolumeModel
 # The checkpoints the training issue ships (dicc/weights/NAME.safetensors), and how to make
 # each one until it is shipped.
 PRETRAINED: dict[str, str] = {
-    "dicc-rds": "dicc train --model dicc --data rds.h5 --out runs/dicc-rds",
+    "dicc-rds": "dicc train --model dicc-unet --data rds.h5 --out runs/dicc-rds",
     "baseline3d-rds": "dicc train --model baseline3d --data rds.h5 --out runs/baseline3d-rds",
     "regression-rds": "dicc train --model regression --data rds.h5 --out runs/regression-rds",
-    "dicc-photo": "dicc train --model dicc --data photo.h5 --out runs/dicc-photo",
+    "dicc-photo": "dicc train --model dicc-unet --data photo.h5 --out runs/dicc-photo",
     "regression-photo": "dicc train --model regression --data photo.h5 --out runs/regression-photo",
 }
 CHECKPOINT_SUFFIXES = (".safetensors", ".json")

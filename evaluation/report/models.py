@@ -118,6 +118,33 @@ def training_data(loaded: LoadedModel) -> tuple[str, dict[str, Any] | None]:
     return _domain(labelled_data(loaded.checkpoint))
 
 
+def training_budget(loaded: LoadedModel) -> str:
+    """What training ``loaded``'s checkpoint records: steps, the step its weights come from
+    when that is not the last, minutes of training steps and precision. A cross-domain table
+    compares methods only where these agree, so the report prints them beside the scores.
+    For an adapted checkpoint: its adaptation's steps; for a user's network: "unknown";
+    without a checkpoint (SSD, SGBM): "none"."""
+    sidecar = loaded.checkpoint
+    if loaded.source in USER_SOURCES:
+        return "unknown"
+    if not isinstance(sidecar, dict):
+        return "none"
+    adaptation = sidecar.get("adaptation")
+    step = sidecar.get("step")
+    total = sidecar.get("total_steps") or step
+    parts = [f"{total} steps" if total is not None else "steps not recorded"]
+    if step is not None and total is not None and step != total:
+        parts.append(f"weights of step {step}")
+    minutes = sidecar.get("train_minutes")
+    recorded = isinstance(minutes, (int, float))
+    parts.append(f"{minutes:.1f} min" if recorded else "minutes not recorded")
+    precision = (sidecar.get("config") or {}).get("precision")
+    if precision and not isinstance(adaptation, dict):
+        parts.append(str(precision))
+    text = ", ".join(parts)
+    return f"adapted without labels: {text}" if isinstance(adaptation, dict) else text
+
+
 def adaptation_data(loaded: LoadedModel) -> str:
     """Domain name of the frames that ``dicc adapt`` updated ``loaded`` on ("" if none)."""
     sidecar = loaded.checkpoint or {}

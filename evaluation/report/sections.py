@@ -28,7 +28,7 @@ from dicc.evaluation.report.figures import (
     pick_probes,
     sweep_png,
 )
-from dicc.evaluation.report.models import USER_SOURCES, Entry
+from dicc.evaluation.report.models import USER_SOURCES, Entry, training_budget
 from dicc.evaluation.report.render import Grid, Paragraph, Picture, Section, Table
 from dicc.evaluation.runner import infer
 from dicc.evaluation.statistics import RESAMPLES
@@ -449,7 +449,9 @@ def preamble(plan: Plan, env: dict[str, Any], seconds: float, timings: dict[str,
             status = "no weights: searches the disparity range of each domain"
         else:
             status = f"not available ({entry.missing})"
-        models.append([entry.shown, _trained(entry), status])
+        budget = training_budget(entry.loaded) if entry.available else ""
+        models.append([entry.shown, _trained(entry), budget, status])
     return [Paragraph(text),
             Table(["setting", "value"], [list(s) for s in settings], caption="Settings"),
-            Table(["model", "trained on", "status"], models, caption="Models")]
+            Table(["model", "trained on", "training (steps, minutes of training steps)",
+                   "status"], models, caption="Models")]

@@ -110,6 +110,17 @@ def test_a_user_network_is_scored_and_named_by_its_label(report):
     assert _score(report, USER_SPEC, "rds")["pooled"]["all"]["epe"] < 2.0
 
 
+def test_the_models_table_gives_each_models_training_budget(report):
+    lines = (report["out"] / "report.md").read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if "| training (steps" in line)
+    table = [line.split(" | ") for line in lines[start:lines.index("", start)]]
+    column = table[0].index("training (steps, minutes of training steps)")
+    rows = {row[0]: row for row in table}
+    assert rows["| ssd"][column] == "none" and rows["| Blocks (user)"][column] == "unknown"
+    # The tiny checkpoint was saved at step 0 without a training clock.
+    assert rows[f"| {report['checkpoint']}"][column] == "0 steps, minutes not recorded"
+
+
 def test_quick_report_writes_html_and_markdown_with_all_five_sections(report):
     out = report["out"]
     page, markdown = (out / "report.html").read_text(), (out / "report.md").read_text()

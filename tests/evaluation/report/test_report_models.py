@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from dicc.evaluation.report.models import Entry, adaptation_data, training_data
+from dicc.evaluation.report.models import Entry, adaptation_data, training_budget, training_data
 from dicc.evaluation.report.sections import _seen_mark, _trained
 from dicc.hub.resolve import LoadedModel
 
@@ -53,3 +53,16 @@ def test_no_checkpoint_and_user_networks():
     assert training_data(_loaded(None)) == ("nothing", None)
     assert adaptation_data(_loaded(None)) == ""
     assert training_data(_loaded({"dataset": DOTS}, source="factory")) == ("unknown", None)
+
+
+def test_the_training_budget_comes_from_the_sidecar():
+    trained = {"step": 2000, "total_steps": 4000, "train_minutes": 16.04,
+               "config": {"precision": "bf16"}}
+    assert training_budget(_loaded(trained)) == "4000 steps, weights of step 2000, 16.0 min, bf16"
+    # A 0.1 sidecar without the fields says what it lacks instead of guessing.
+    assert training_budget(_loaded({"step": 1200})) == "1200 steps, minutes not recorded"
+    adapted = {"step": 150, "total_steps": 150, "train_minutes": 11.11,
+               "config": {"precision": "fp32"}, "adaptation": {"steps": 150}}
+    assert training_budget(_loaded(adapted)) == "adapted without labels: 150 steps, 11.1 min"
+    assert training_budget(_loaded(None)) == "none"
+    assert training_budget(_loaded(trained, source="factory")) == "unknown"
