@@ -4,7 +4,8 @@ self-contained HTML page and its Markdown twin. It trains nothing.
 Sections (built in :mod:`dicc.evaluation.report.sections`):
 
 1. the paper's RDS table under both protocols of the training issue (trained on RDS;
-   zero-shot from the photo domain), the paper's numbers beside ours;
+   zero-shot from the photo domain), the paper's numbers beside ours, and paired comparisons
+   within each protocol (the Models table gives every model's training budget);
 2. cross-domain tables: RDS with other statistics, the photo texture, real pairs (the
    Motorcycle pair, any ``--data`` benchmark);
 3. robustness sweeps (noise, contrast ratio, dot density, vertical misalignment,

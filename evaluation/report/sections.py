@@ -141,7 +141,21 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
         section.add(comparison_table(
             plan, lambda e: scores.get((e.spec, reference.key)),
             f"Paired comparisons on the same {reference.label} frames", ("epe", "bad_3")))
+    zero_shot = zero_shot_entries(plan)
+    if len(zero_shot) >= 2:
+        section.add(comparison_table(
+            plan, lambda e: scores.get((e.spec, reference.key)),
+            f"Paired comparisons of the zero-shot models on the same {reference.label} frames",
+            ("epe", "bad_3"), entries=zero_shot,
+            note="Protocol 2: which method transfers better to random dots. It compares methods "
+                 "only where the budgets agree: the Models table gives each one's training."))
     return section
+
+
+def zero_shot_entries(plan: Plan) -> list[Entry]:
+    """The learned models of protocol 2: trained on anything but RDS (SSD and SGBM, which
+    learn nothing, are left out; they anchor protocol 1's comparisons)."""
+    return [e for e in plan.available if e.trained_on not in ("rds", "nothing")]
 
 
 def compared_entries(plan: Plan) -> list[Entry]:

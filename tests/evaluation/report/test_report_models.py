@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import torch
 
 from dicc.evaluation.report.models import Entry, adaptation_data, training_budget, training_data
-from dicc.evaluation.report.sections import _seen_mark, _trained
+from dicc.evaluation.report.sections import _seen_mark, _trained, zero_shot_entries
 from dicc.hub.resolve import LoadedModel
 
 PHOTO = {"spec": "photo.h5", "name": "rds", "params": {"texture": "photo", "dot_size": 3}}
@@ -66,3 +68,11 @@ def test_the_training_budget_comes_from_the_sidecar():
     assert training_budget(_loaded(adapted)) == "adapted without labels: 150 steps, 11.1 min"
     assert training_budget(_loaded(None)) == "none"
     assert training_budget(_loaded(trained, source="factory")) == "unknown"
+
+
+def test_the_zero_shot_comparison_takes_the_learned_models_not_trained_on_rds():
+    photo, dots, user = _entry({"dataset": PHOTO}), _entry({"dataset": DOTS}), _entry(None)
+    user.trained_on = "unknown"  # a user's network without --trained-on
+    sgbm = _entry(None)  # no checkpoint: trained on nothing
+    plan = SimpleNamespace(available=[dots, photo, sgbm, user])
+    assert zero_shot_entries(plan) == [photo, user]
