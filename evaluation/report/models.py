@@ -129,20 +129,20 @@ def training_budget(loaded: LoadedModel) -> str:
         return "unknown"
     if not isinstance(sidecar, dict):
         return "none"
-    adaptation = sidecar.get("adaptation")
+    adapted = isinstance(sidecar.get("adaptation"), dict)
     step = sidecar.get("step")
     total = sidecar.get("total_steps") or step
     parts = [f"{total} steps" if total is not None else "steps not recorded"]
     if step is not None and total is not None and step != total:
         parts.append(f"weights of step {step}")
     minutes = sidecar.get("train_minutes")
-    recorded = isinstance(minutes, (int, float))
-    parts.append(f"{minutes:.1f} min" if recorded else "minutes not recorded")
+    parts.append(f"{minutes:.1f} min" if isinstance(minutes, (int, float))
+                 else "minutes not recorded")
     precision = (sidecar.get("config") or {}).get("precision")
-    if precision and not isinstance(adaptation, dict):
+    if precision and not adapted:
         parts.append(str(precision))
     text = ", ".join(parts)
-    return f"adapted without labels: {text}" if isinstance(adaptation, dict) else text
+    return f"adapted without labels: {text}" if adapted else text
 
 
 def adaptation_data(loaded: LoadedModel) -> str:

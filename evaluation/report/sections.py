@@ -137,14 +137,18 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
         notes = [CI_NOTE if number == 1 else "", _missing_note(entries),
                  _training_mismatch(plan, entries), _cell_notes(plan, scores, [reference])]
         section.add(Table(columns, rows, caption=title, note=" ".join(n for n in notes if n)))
+
+    def score_of(entry: Entry) -> dict[str, Any] | None:
+        return scores.get((entry.spec, reference.key))
+
     if len(compared_entries(plan)) >= 2:
         section.add(comparison_table(
-            plan, lambda e: scores.get((e.spec, reference.key)),
-            f"Paired comparisons on the same {reference.label} frames", ("epe", "bad_3")))
+            plan, score_of, f"Paired comparisons on the same {reference.label} frames",
+            ("epe", "bad_3")))
     zero_shot = zero_shot_entries(plan)
     if len(zero_shot) >= 2:
         section.add(comparison_table(
-            plan, lambda e: scores.get((e.spec, reference.key)),
+            plan, score_of,
             f"Paired comparisons of the zero-shot models on the same {reference.label} frames",
             ("epe", "bad_3"), entries=zero_shot,
             note="Protocol 2: which method transfers better to random dots. It compares methods "
