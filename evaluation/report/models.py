@@ -133,7 +133,7 @@ def training_budget(loaded: LoadedModel) -> str:
     step = sidecar.get("step")
     total = sidecar.get("total_steps") or step
     parts = [f"{total} steps" if total is not None else "steps not recorded"]
-    if step is not None and total is not None and step != total:
+    if step is not None and step != total:  # a step means a total (total_steps or step)
         parts.append(f"weights of step {step}")
     minutes = sidecar.get("train_minutes")
     parts.append(f"{minutes:.1f} min" if isinstance(minutes, (int, float))
