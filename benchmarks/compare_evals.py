@@ -4,11 +4,14 @@ intervals over frames and each model's paired difference against the first.
     dicc eval --model runs/a/best --data rds.h5 --split test --limit 100 --out a.json
     dicc eval --model runs/b/best --data rds.h5 --split test --limit 100 --out b.json
     python benchmarks/compare_evals.py a.json b.json --region noc --metrics epe bad_3
+    python benchmarks/compare_evals.py a.json b.json --region photometric --metrics l1 ssim_l1
 
 The inputs are ``dicc eval --out`` files of the same dataset and frames (checked: the same
 frame names in the same order); ``--frames N`` compares the first N frames of each, so a file
 of all 200 test frames sits beside ``--limit 100`` ones (an eval's frames do not depend on
-each other). The table is Markdown, ready for docs/results.md.
+each other). ``--region photometric`` compares the error that needs no ground truth (``l1`` in
+grey levels, ``ssim_l1``; :mod:`dicc.evaluation.photometric`), for real pairs without labels.
+The table is Markdown, ready for docs/results.md.
 """
 
 from __future__ import annotations
@@ -20,16 +23,25 @@ from pathlib import Path
 
 import numpy as np
 
+from dicc.evaluation.photometric import NO_PIXELS
 from dicc.evaluation.statistics import BETTER, WORSE, compare, pooled_interval
+
+PHOTOMETRIC = "photometric"
+# The photometric errors (lower is better); its in_view fraction is no score to compare.
+PHOTOMETRIC_METRICS = tuple(k for k in NO_PIXELS.mean() if k != "in_view")
 
 
 def per_frame(result: dict, region: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
     """(values, scored pixels) per frame of one ``dicc eval`` JSON; NaN/0 where a frame has
-    no pixel of the region."""
+    no pixel of the region (``photometric``: the view-synthesis error's own pixels)."""
     values, pixels = [], []
     for row in result["per_image"]:
-        values.append(row["metrics"].get(region, {}).get(metric, np.nan))
-        pixels.append(row["pixels"].get(region, 0))
+        if region == PHOTOMETRIC:
+            values.append(row[PHOTOMETRIC][metric])
+            pixels.append(row[PHOTOMETRIC]["pixels"])
+        else:
+            values.append(row["metrics"].get(region, {}).get(metric, np.nan))
+            pixels.append(row["pixels"].get(region, 0))
     return np.asarray(values, float), np.asarray(pixels, float)
 
 
@@ -69,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.frames < 0:
         parser.error(f"--frames must be 0 (all) or a positive count, got {args.frames}")
+    if args.region == PHOTOMETRIC and not set(args.metrics) <= set(PHOTOMETRIC_METRICS):
+        parser.error(f"--region photometric compares {' and '.join(PHOTOMETRIC_METRICS)}, "
+                     f"not {' '.join(args.metrics)}")
     results = []
     for path in args.results:
         try:
@@ -76,6 +91,10 @@ def main(argv: list[str] | None = None) -> int:
             frame_names(result)
         except (OSError, ValueError, KeyError, TypeError) as err:
             parser.error(f"{path}: not a readable dicc eval --out JSON ({err!r})")
+        if args.region == PHOTOMETRIC and any(PHOTOMETRIC not in row
+                                             for row in result["per_image"]):
+            parser.error(f"{path}: no photometric error (written by an older dicc eval); "
+                         "run dicc eval again")
         if args.frames:
             if len(result["per_image"]) < args.frames:
                 parser.error(f"{path}: {len(result['per_image'])} frames, fewer than "

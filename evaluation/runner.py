@@ -1,10 +1,13 @@
-"""Evaluate one model over one dataset: per-image and pooled metrics per region, runtime per
-frame and peak memory, behind ``dicc eval``.
+"""Evaluate one model over one dataset: per-image and pooled metrics per region, the
+photometric error that needs no ground truth, runtime per frame and peak memory, behind
+``dicc eval``.
 
 Regions: ``all`` (every valid pixel), ``noc`` (non-occluded), and where the sample has a
 foreground mask (KITTI 2015) ``fg`` and ``bg`` (valid and not foreground). Aggregates:
 ``per_image_mean`` (the mean of each image's metric) and ``pooled`` (every scored pixel of
-the dataset at once, as the KITTI devkit does).
+the dataset at once, as the KITTI devkit does). ``photometric``: the left view against the
+right view warped by the prediction (:mod:`dicc.evaluation.photometric`), on every frame,
+labelled or not, so that real pairs without ground truth are scored too.
 
 Runtime is the model call alone (inputs already on the device), after ``warmup`` untimed
 calls on the first frame, with ``torch.cuda.synchronize`` around it on a GPU. Peak memory is
@@ -38,6 +41,7 @@ from dicc.devices import autocast, pick_device, synchronize
 from dicc.errors import UsageError
 from dicc.evaluation import visualize
 from dicc.evaluation.metrics import KEYS, PooledMetrics, mean_per_image, to_numpy
+from dicc.evaluation.photometric import NO_PIXELS, Reprojection, reprojection
 from dicc.files import check_target, write_json
 from dicc.hub.resolve import LoadedModel, resolve_model
 from dicc.models.stereo import round_max_disp
@@ -122,6 +126,8 @@ class EvalResult:
     pooled: dict[str, dict[str, float]]
     runtime: dict[str, Any]
     memory: dict[str, Any]
+    # {"pooled": ..., "per_image_mean": ...} of the photometric error (l1, ssim_l1, in_view)
+    photometric: dict[str, dict[str, float]] = field(default_factory=dict)
     model: dict[str, Any] = field(default_factory=dict)
     dataset: dict[str, Any] = field(default_factory=dict)
     environment: dict[str, Any] = field(default_factory=dict)
@@ -138,6 +144,7 @@ class EvalResult:
             "model": self.model,
             "dataset": self.dataset,
             "aggregate": {"per_image_mean": self.per_image_mean, "pooled": self.pooled},
+            "photometric": self.photometric,
             "runtime": self.runtime,
             "memory": self.memory,
             "per_image": self.per_image,
@@ -295,6 +302,7 @@ def evaluate(
     for _ in range(warmup):
         infer(loaded, first, precision)
     pooled = {region: PooledMetrics() for region in REGIONS}
+    views = NO_PIXELS
     rows: list[dict[str, Any]] = []
     frames = range(count)
     if progress:
@@ -307,7 +315,9 @@ def evaluate(
             sample = perturb(loaded, sample)
         outputs, seconds = infer(loaded, sample, precision)
         pred = to_numpy(outputs["disp"][0]).astype(np.float32)
-        rows.append(_score(sample, pred, pooled, dataset.max_disp, seconds))
+        row, view = _score(sample, pred, pooled, dataset.max_disp, seconds)
+        rows.append(row)
+        views += view
         for sink in sinks:
             sink(sample, pred, outputs)
     present = [r for r in REGIONS if any(r in row["metrics"] for row in rows)]
@@ -319,6 +329,8 @@ def evaluate(
             for r in present
         },
         pooled={r: pooled[r].result() for r in present},
+        photometric={"pooled": views.mean(), "per_image_mean": {
+            key: _nanmean([row["photometric"][key] for row in rows]) for key in views.mean()}},
         runtime={
             "mean_s": statistics.fmean(times),
             "median_s": statistics.median(times),
@@ -330,10 +342,16 @@ def evaluate(
     )
 
 
+def _nanmean(values: list[float]) -> float:
+    finite = [v for v in values if not np.isnan(v)]
+    return statistics.fmean(finite) if finite else float("nan")
+
+
 def _score(
     sample: Sample, pred: np.ndarray, pooled: dict[str, PooledMetrics], max_disp: float,
     seconds: float,
-) -> dict[str, Any]:
+) -> tuple[dict[str, Any], Reprojection]:
+    """One frame's row of the results file and its photometric error."""
     meta = sample["meta"]
     metrics, pixels = {}, {}
     for region, mask in region_masks(sample).items():
@@ -343,7 +361,8 @@ def _score(
         except ValueError as err:  # a prediction of another size than its ground truth
             raise UsageError(f"{meta['path']}: {err}") from None
         pixels[region] = pooled[region].count - before
-    return {
+    view = reprojection(sample["left"], sample["right"], torch.from_numpy(pred))
+    row = {
         "index": meta["index"],
         "frame": meta["frame"],
         "path": meta["path"],
@@ -351,7 +370,9 @@ def _score(
         "runtime_s": seconds,
         "pixels": pixels,
         "metrics": metrics,
+        "photometric": {**view.mean(), "pixels": view.pixels},
     }
+    return row, view
 
 
 # ---------------------------------------------------------------------------- the command
@@ -421,9 +442,10 @@ def run_eval(config: EvalConfig, progress: bool = False) -> EvalResult:
 
 
 def format_table(result: EvalResult) -> str:
-    """Aggregated metrics per region (rows) and metric (columns), then runtime and memory."""
+    """Aggregated metrics per region (rows) and metric (columns), the photometric error, then
+    runtime and memory."""
     if not result.scored:
-        return "\n".join(["no ground truth in these frames: nothing was scored",
+        return "\n".join(["no ground truth in these frames: no disparity metric",
                           *_footer(result)])
     header = ["region", "agg", "px", *KEYS]
     rows = []
@@ -441,7 +463,14 @@ def format_table(result: EvalResult) -> str:
 
 def _footer(result: EvalResult) -> list[str]:
     runtime, memory = result.runtime, result.memory
-    lines = [
+    lines = []
+    if result.photometric:
+        view = result.photometric["pooled"]
+        lines.append(
+            f"photometric error (needs no ground truth): {view['l1']:.2f} grey levels "
+            f"|left - right warped by the prediction|, SSIM+L1 {view['ssim_l1']:.4f}, over "
+            f"{100 * view['in_view']:.1f} % of the pixels (their matches in view)")
+    lines += [
         f"runtime: {1e3 * runtime['median_s']:.1f} ms/frame median, "
         f"{1e3 * runtime['mean_s']:.1f} ms mean over {runtime['frames']} frames on "
         f"{runtime['device']} (after {runtime['warmup_calls']} warm-up calls)"

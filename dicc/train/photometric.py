@@ -4,70 +4,18 @@ predicted disparity, compared with the left (Monodepth / MADNet), plus edge-awar
     L = mean over in-view pixels of [0.85 * (1 - SSIM) / 2 + 0.15 * |I_l - I_r->l|]
         + smoothness * (|dx d*| exp(-|dx I_l|) + |dy d*| exp(-|dy I_l|)), d* = d / mean(d)
 
-Disparity follows the project's convention: left (y, x) matches right (y, x - d), d >= 0 in
-pixels. SSIM is computed over 3x3 windows (reflected at the image border, as Monodepth does).
-A pixel is scored only when its match and those of its 3x3 neighbours fall inside the right
-image: elsewhere the warp reads the clamped border column, which is no evidence for or
-against the disparity there, and would pull the estimate towards the image edge.
+The warp, the SSIM over 3x3 windows and the rule of which pixels count are those of
+:mod:`dicc.evaluation.photometric`, which scores the same error on unlabeled pairs; out of
+view pixels are left out so that they do not pull the estimate towards the image edge.
 Ground truth is never read.
 """
 
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
-SSIM_WEIGHT = 0.85  # Monodepth's mix of (1 - SSIM) / 2 and L1
-SSIM_C1 = 0.01**2  # SSIM's stabilising constants for images in [0, 1]
-SSIM_C2 = 0.03**2
-
-
-def warp_right_to_left(right: Tensor, disp: Tensor) -> tuple[Tensor, Tensor]:
-    """The right view resampled at the left view's matches, and where those lie in view.
-
-    `right` (B, C, H, W); `disp` (B, H, W) left-view disparity in pixels. Returns the warped
-    image (B, C, H, W), right[y, x - d] sampled bilinearly (differentiable in `disp`), and a
-    (B, H, W) bool mask of the pixels whose match x - d lies within [0, W - 1].
-    """
-    batch, _, height, width = right.shape
-    xs = torch.arange(width, device=disp.device, dtype=disp.dtype).view(1, 1, width)
-    ys = torch.arange(height, device=disp.device, dtype=disp.dtype).view(1, height, 1)
-    x_match = xs - disp
-    # align_corners=True: -1 and 1 are the centres of the first and last pixels.
-    grid = torch.stack([2 * x_match / max(width - 1, 1) - 1,
-                        (2 * ys / max(height - 1, 1) - 1).expand(batch, height, width)], dim=-1)
-    warped = F.grid_sample(right, grid.to(right.dtype), mode="bilinear",
-                           padding_mode="border", align_corners=True)
-    in_view = (x_match >= 0) & (x_match <= width - 1)
-    return warped, in_view
-
-
-def ssim(x: Tensor, y: Tensor) -> Tensor:
-    """Structural similarity of 3x3 windows, (B, C, H, W) images in [0, 1] -> (B, C, H, W)
-    in [-1, 1] (1: identical windows)."""
-    x, y = (F.pad(t, (1, 1, 1, 1), mode="reflect") for t in (x, y))
-    mu_x, mu_y = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
-    var_x = F.avg_pool2d(x * x, 3, 1) - mu_x**2
-    var_y = F.avg_pool2d(y * y, 3, 1) - mu_y**2
-    cov = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
-    numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * cov + SSIM_C2)
-    denominator = (mu_x**2 + mu_y**2 + SSIM_C1) * (var_x + var_y + SSIM_C2)
-    return numerator / denominator
-
-
-def photometric_error(target: Tensor, warped: Tensor) -> Tensor:
-    """Per-pixel 0.85 * (1 - SSIM) / 2 + 0.15 * L1, averaged over channels: (B, C, H, W)
-    images in [0, 1] -> (B, H, W), 0 where they agree, at most 1."""
-    dissimilarity = ((1 - ssim(target, warped)) / 2).clamp(0, 1)
-    l1 = (target - warped).abs()
-    return (SSIM_WEIGHT * dissimilarity + (1 - SSIM_WEIGHT) * l1).mean(dim=1)
-
-
-def window_in_view(in_view: Tensor) -> Tensor:
-    """(B, H, W) bool: pixels whose whole 3x3 window (the SSIM's) is in view."""
-    outside = (~in_view).float()[:, None]
-    return F.max_pool2d(outside, 3, 1, padding=1)[:, 0] == 0
+from dicc.evaluation.photometric import photometric_error, warp_right_to_left, window_in_view
 
 
 def smoothness(disp: Tensor, image: Tensor) -> Tensor:

@@ -63,3 +63,28 @@ def test_frames_compares_the_first_frames_of_longer_files(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         compare_evals.main([longer, shorter, "--frames", "13"])
     assert stop.value.code == 2 and "fewer than --frames 13" in capsys.readouterr().err
+
+
+def with_photometric(data, l1s):
+    """`data` with a photometric error per frame (100 scored pixels each)."""
+    rows = [{**row, "photometric": {"l1": e, "ssim_l1": e / 100, "in_view": 0.9, "pixels": 100}}
+            for row, e in zip(data["per_image"], l1s, strict=True)]
+    return {**data, "per_image": rows}
+
+
+def test_the_photometric_error_compares_without_ground_truth(tmp_path, capsys):
+    l1s = [5.0 + 0.1 * i for i in range(12)]
+    base = write(tmp_path, "base", with_photometric(result([1.0] * 12), l1s))
+    worse = write(tmp_path, "worse", with_photometric(result([1.0] * 12), [e + 2 for e in l1s]))
+    args = [base, worse, "--region", "photometric", "--metrics", "l1", "ssim_l1"]
+    assert compare_evals.main(args) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert "region photometric" in rows[0]
+    assert f"| base | {sum(l1s) / 12:.2f} [" in rows[3] and "base better" in rows[4]
+    with pytest.raises(SystemExit) as stop:  # a fraction of pixels is no error to compare
+        compare_evals.main([base, worse, "--region", "photometric", "--metrics", "in_view"])
+    assert stop.value.code == 2 and "compares l1 and ssim_l1" in capsys.readouterr().err
+    older = write(tmp_path, "older", result([1.0] * 12))
+    with pytest.raises(SystemExit) as stop:
+        compare_evals.main([base, older, "--region", "photometric", "--metrics", "l1"])
+    assert stop.value.code == 2 and "run dicc eval again" in capsys.readouterr().err

@@ -112,7 +112,33 @@ def test_frames_without_ground_truth_are_predicted_but_not_scored(kitti_root):
     result = evaluate(resolve_model("ssd", default_max_disp=12), dataset)
     assert not result.scored and all(row["pixels"]["all"] == 0 for row in result.per_image)
     assert np.isnan(result.pooled["all"]["epe"])
-    assert format_table(result).startswith("no ground truth in these frames")
+    table = format_table(result)
+    assert table.startswith("no ground truth in these frames")
+    # ... but the photometric error needs none: every frame gets one.
+    assert "photometric error (needs no ground truth):" in table
+    assert all(row["photometric"]["pixels"] > 0 for row in result.per_image)
+    assert 0 < result.photometric["pooled"]["in_view"] <= 1
+
+
+def test_the_true_disparity_explains_the_pair_better_than_a_shifted_one(rds_h5):
+    dataset = open_dataset(str(rds_h5), "test")
+    true = evaluate(_loaded(Oracle(dataset)), dataset, warmup=0).photometric
+    shifted = evaluate(_loaded(Oracle(dataset, offset=3.0)), dataset, warmup=0).photometric
+    # Random dots: the true disparity leaves error only in occlusions and at sub-pixel
+    # resampling; 3 px off puts dots on background.
+    assert true["pooled"]["l1"] < 0.5 * shifted["pooled"]["l1"]
+    assert true["per_image_mean"]["ssim_l1"] < shifted["per_image_mean"]["ssim_l1"]
+
+
+def test_the_pooled_photometric_error_weighs_frames_by_their_pixels(rds_h5):
+    dataset = open_dataset(str(rds_h5), "test")
+    result = evaluate(resolve_model("ssd", default_max_disp=12), dataset, warmup=0)
+    rows = [row["photometric"] for row in result.per_image]
+    pixels = sum(row["pixels"] for row in rows)
+    expected = sum(row["l1"] * row["pixels"] for row in rows) / pixels
+    assert result.photometric["pooled"]["l1"] == pytest.approx(expected)
+    assert result.photometric["per_image_mean"]["l1"] == pytest.approx(
+        np.mean([row["l1"] for row in rows]))
 
 
 def test_figures_sink_writes_pictures(rds_h5, tmp_path):
@@ -135,6 +161,8 @@ def test_run_eval_writes_complete_json(rds_h5, tmp_path):
     assert data["dataset"] == {"spec": str(rds_h5), "name": "rds", "split": "test",
                                "max_disp": 12.0, "frames": 3, "evaluated": 2}
     assert set(data["aggregate"]) == {"per_image_mean", "pooled"}
+    assert set(data["photometric"]["pooled"]) == {"l1", "ssim_l1", "in_view"}
+    assert set(data["per_image"][0]["photometric"]) == {"l1", "ssim_l1", "in_view", "pixels"}
     assert set(data["aggregate"]["pooled"]["noc"]) == set(metrics.KEYS)
     assert len(data["per_image"]) == 2 and data["runtime"]["frames"] == 2
     assert data["runtime"]["median_s"] > 0
@@ -142,6 +170,7 @@ def test_run_eval_writes_complete_json(rds_h5, tmp_path):
     assert memory["peak_rss_bytes"] >= memory["start_rss_bytes"] > 0
     table = format_table(result)
     assert "noc" in table and "runtime:" in table and "peak memory:" in table
+    assert "photometric error" in table
 
 
 def test_ground_truth_of_another_size_names_the_file(tmp_path, make_kitti2015):

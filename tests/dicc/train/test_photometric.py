@@ -1,4 +1,5 @@
-"""The photometric self-supervised loss of ``dicc adapt`` (dicc.train.photometric)."""
+"""The photometric self-supervised loss of ``dicc adapt`` (dicc.train.photometric); the warp
+and the SSIM it is made of are tested with dicc.evaluation.photometric."""
 
 from __future__ import annotations
 
@@ -6,13 +7,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dicc.train.photometric import (
-    photometric_error,
-    photometric_loss,
-    smoothness,
-    ssim,
-    warp_right_to_left,
-)
+from dicc.evaluation.photometric import photometric_error, warp_right_to_left
+from dicc.train.photometric import photometric_loss, smoothness
 
 HEIGHT, WIDTH, SHIFT = 24, 40, 5
 
@@ -35,19 +31,6 @@ def _pair(shift: int = SHIFT, smooth: bool = False) -> tuple[torch.Tensor, torch
 
 def _constant(value: float) -> torch.Tensor:
     return torch.full((1, HEIGHT, WIDTH), float(value))
-
-
-def test_ssim_of_identical_images_is_one_and_less_for_others():
-    image = _texture(WIDTH)
-    assert torch.allclose(ssim(image, image), torch.ones_like(image), atol=1e-5)
-    assert float(ssim(image, torch.rand_like(image)).mean()) < 0.5
-
-
-def test_warp_by_the_true_disparity_reproduces_the_left_view_where_in_view():
-    left, right = _pair()
-    warped, in_view = warp_right_to_left(right, _constant(SHIFT))
-    assert in_view[0, :, :SHIFT].logical_not().all() and in_view[0, :, SHIFT:].all()
-    assert torch.allclose(warped[..., SHIFT:], left[..., SHIFT:], atol=1e-5)
 
 
 def test_zero_loss_for_the_true_disparity():
