@@ -21,28 +21,12 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from dicc.evaluation.photometric import NO_PIXELS
+from dicc.evaluation.report.cells import PHOTOMETRIC, frame_values
 from dicc.evaluation.statistics import BETTER, WORSE, compare, pooled_interval
 
-PHOTOMETRIC = "photometric"
 # The photometric errors (lower is better); its in_view fraction is no score to compare.
 PHOTOMETRIC_METRICS = tuple(k for k in NO_PIXELS.mean() if k != "in_view")
-
-
-def per_frame(result: dict, region: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """(values, scored pixels) per frame of one ``dicc eval`` JSON; NaN/0 where a frame has
-    no pixel of the region (``photometric``: the view-synthesis error's own pixels)."""
-    values, pixels = [], []
-    for row in result["per_image"]:
-        if region == PHOTOMETRIC:
-            values.append(row[PHOTOMETRIC][metric])
-            pixels.append(row[PHOTOMETRIC]["pixels"])
-        else:
-            values.append(row["metrics"].get(region, {}).get(metric, np.nan))
-            pixels.append(row["pixels"].get(region, 0))
-    return np.asarray(values, float), np.asarray(pixels, float)
 
 
 def frame_names(result: dict) -> list[str]:
@@ -53,13 +37,13 @@ def table(results: list[tuple[str, dict]], region: str, metrics: list[str]) -> s
     """Markdown: one row per model, each metric pooled with its interval, then A - first."""
     head = ["model", *metrics, f"Δ{metrics[0]} vs {results[0][0]}"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    base_values, base_pixels = per_frame(results[0][1], region, metrics[0])
+    base_values, base_pixels = frame_values(results[0][1], metrics[0], region)
     for index, (label, result) in enumerate(results):
         cells = [label]
         for m in metrics:
-            values, pixels = per_frame(result, region, m)
+            values, pixels = frame_values(result, m, region)
             cells.append(pooled_interval(values, pixels).text(3 if m == "epe" else 2))
-        values, pixels = per_frame(result, region, metrics[0])
+        values, pixels = frame_values(result, metrics[0], region)
         if index == 0:
             cells.append("–")
         else:

@@ -3,7 +3,8 @@ interval (:mod:`dicc.evaluation.statistics`), and paired comparisons of two mode
 the same frames.
 
 A score is what :class:`dicc.evaluation.report.run.Scorer` stores; its ``per_image`` rows
-are the runner's: per region the frame's ``metrics`` and its scored ``pixels``.
+are the runner's: per region the frame's ``metrics`` and its scored ``pixels``, and the
+``photometric`` error that needs no ground truth (read as the region :data:`PHOTOMETRIC`).
 """
 
 from __future__ import annotations
@@ -23,14 +24,21 @@ from dicc.evaluation.statistics import (
 )
 
 Score = dict[str, Any] | None
+PHOTOMETRIC = "photometric"  # the region of the view-synthesis error (keys l1, ssim_l1)
 
 
 def frame_values(score: Score, key: str, region: str = "all") -> tuple[np.ndarray, np.ndarray]:
     """(values, pixels): metric ``key`` of each frame of ``score`` in ``region``, and the
-    frame's scored pixels there (0 where the frame has none); empty without per-frame rows."""
+    frame's scored pixels there (0 where the frame has none, or a score stored before the
+    photometric error was); empty without per-frame rows."""
     rows = (score or {}).get("per_image") or []
-    values = [row["metrics"].get(region, {}).get(key, math.nan) for row in rows]
-    pixels = [row["pixels"].get(region, 0) for row in rows]
+    if region == PHOTOMETRIC:
+        views = [row.get(PHOTOMETRIC) or {} for row in rows]
+        values = [view.get(key, math.nan) for view in views]
+        pixels = [view.get("pixels", 0) for view in views]
+    else:
+        values = [row["metrics"].get(region, {}).get(key, math.nan) for row in rows]
+        pixels = [row["pixels"].get(region, 0) for row in rows]
     return np.asarray(values, dtype=np.float64), np.asarray(pixels, dtype=np.float64)
 
 
@@ -54,6 +62,15 @@ def interval(score: Score, key: str, region: str = "all") -> Interval:
 def cell(score: Score, key: str, region: str = "all", digits: int = 2) -> str:
     """``"0.50 [0.45, 0.56]"``: the pooled metric and its 95 % interval; ``"–"`` when none."""
     return interval(score, key, region).text(digits)
+
+
+def ratio(score: Score, reference: Score, key: str, region: str = "all") -> str:
+    """``"1.93"``: the pooled metric of ``score`` over that of ``reference`` (a target such as
+    "within 1.25x of SGBM's"); ``"–"`` when either has no value."""
+    value, base = (interval(s, key, region).estimate for s in (score, reference))
+    if not (math.isfinite(value) and math.isfinite(base)) or base <= 0:
+        return "–"
+    return f"{value / base:.2f}"
 
 
 def pair(score: Score) -> str:

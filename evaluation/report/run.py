@@ -7,7 +7,9 @@ Sections (built in :mod:`dicc.evaluation.report.sections`):
    zero-shot from the photo domain), the paper's numbers beside ours, and paired comparisons
    within each protocol (the Models table gives every model's training budget);
 2. cross-domain tables: RDS with other statistics, the photo texture, real pairs (the
-   Motorcycle pair, any ``--data`` benchmark);
+   Motorcycle pair, any ``--data`` benchmark, with the photometric error that needs no
+   ground truth), and every model against SGBM on the generalization targets
+   (:mod:`dicc.evaluation.report.targets`);
 3. robustness sweeps (noise, contrast ratio, dot density, vertical misalignment,
    anti-correlation) as line plots;
 4. common corruptions (mean corruption error against SGBM, a curve per family, both views
@@ -59,6 +61,7 @@ from dicc.evaluation.corruptions import FAMILIES, check_corruption
 from dicc.evaluation.report import perturbations as report_perturbations
 from dicc.evaluation.report import render as report_render
 from dicc.evaluation.report import sections as report_sections
+from dicc.evaluation.report import targets as report_targets
 from dicc.evaluation.report.cells import first_frames
 from dicc.evaluation.report.domains import (
     MAX_SWEEP_POINTS,
@@ -564,7 +567,8 @@ def _run(config: ReportConfig, log: Callable[[str], None]) -> ReportResult:
         scorer.close()
     sections = [
         report_sections.rds_tables(plan, scorer.scores),
-        report_sections.cross_domain(plan, scorer.scores),
+        report_sections.cross_domain(plan, scorer.scores).add(
+            report_targets.table(plan, scorer.scores)),
         report_sections.robustness(plan, scorer.scores),
         report_perturbations.corruptions(plan, scorer.scores),
         report_perturbations.attacks(plan, scorer.scores),

@@ -20,7 +20,16 @@ import numpy as np
 from dicc.errors import UsageError
 from dicc.evaluation import visualize
 from dicc.evaluation.metrics import compute, to_numpy
-from dicc.evaluation.report.cells import cell, difference, interval, pair, paired, runtime
+from dicc.evaluation.report.cells import (
+    PHOTOMETRIC,
+    cell,
+    difference,
+    interval,
+    pair,
+    paired,
+    ratio,
+    runtime,
+)
 from dicc.evaluation.report.figures import (
     cost_curves_png,
     marked_image_png,
@@ -59,7 +68,8 @@ def _num(value: float, digits: int = 2) -> str:
     return f"{value:.{digits}f}" if math.isfinite(value) else "–"
 
 
-def _trained(entry: Entry) -> str:
+def trained_text(entry: Entry) -> str:
+    """What ``entry`` was trained on (and adapted on), as the tables' "trained on" cell."""
     trained = TRAINED_ON.get(entry.trained_on, entry.trained_on)
     if entry.adapted_on:
         trained += f", adapted on {TRAINED_ON.get(entry.adapted_on, entry.adapted_on)} (no labels)"
@@ -127,10 +137,10 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
         rows = []
         for entry in entries:
             if not entry.available:
-                rows.append([entry.shown, _trained(entry), "not available", *[""] * 6])
+                rows.append([entry.shown, trained_text(entry), "not available", *[""] * 6])
                 continue
             score = scores.get((entry.spec, reference.key))
-            rows.append([entry.shown, _trained(entry),
+            rows.append([entry.shown, trained_text(entry),
                          *(cell(score, k) for k in ("epe", "bad_1", "bad_2", "bad_3")),
                          cell(score, "epe", "noc"), cell(score, "bad_3", "noc"),
                          str((score or {}).get("evaluated", 0))])
@@ -239,22 +249,30 @@ def cross_domain(plan: Plan, scores: Scores) -> Section:
         for entry in plan.available:
             cells = [cell(scores.get((entry.spec, d.key)), key, digits=digits)
                      + _seen_mark(entry, d.key) for d in domains]
-            rows.append([entry.shown, _trained(entry), *cells])
+            rows.append([entry.shown, trained_text(entry), *cells])
         section.add(Table(["model", "trained on", *(d.label for d in domains)], rows,
                           caption=f"{title}, all pixels with ground truth, pooled",
                           note=" ".join(n for n in notes if n)))
     keys = ("epe", "rmse", "bad_1", "bad_2", "bad_3", "bad_4", "d1", "a90")
     for domain in plan.real:
-        rows = [[entry.shown, _trained(entry),
-                 *(cell(scores.get((entry.spec, domain.key)), k) for k in keys)]
-                for entry in plan.available]
+        sgbm = scores.get(("sgbm", domain.key))
+        rows = []
+        for entry in plan.available:
+            score = scores.get((entry.spec, domain.key))
+            rows.append([entry.shown, trained_text(entry), *(cell(score, k) for k in keys),
+                         cell(score, "l1", PHOTOMETRIC), ratio(score, sgbm, "l1", PHOTOMETRIC)])
         section.add(Table(
             ["model", "trained on", "EPE", "RMSE", "bad-1", "bad-2", "bad-3", "bad-4", "D1",
-             "A90"], rows, caption=f"{domain.label}: {domain.note}",
+             "A90", "photometric L1", "÷ SGBM"], rows, caption=f"{domain.label}: {domain.note}",
             note="D1: percent of pixels with error > 3 px and > 5 % of the truth (KITTI); "
                  "A90: the error that 90 % of the pixels stay within (the mean of the "
                  "frames' own A90 where several are pooled). '–': no ground truth. "
-                 + CI_NOTE,
+                 "Photometric L1: the left view against the right view warped by the "
+                 "prediction, mean |difference| in grey levels (0-255) over the pixels whose "
+                 "match is in view; it needs no ground truth, so it scores pairs without "
+                 "any, and '÷ SGBM' is its ratio to SGBM's on the same frames. It rewards "
+                 "explaining the images, not the true disparity: textureless and occluded "
+                 "pixels are explained by many. " + CI_NOTE,
         ))
     return section
 
@@ -468,7 +486,7 @@ def preamble(plan: Plan, env: dict[str, Any], seconds: float, timings: dict[str,
         else:
             status = f"not available ({entry.missing})"
         budget = training_budget(entry.loaded) if entry.available else ""
-        models.append([entry.shown, _trained(entry), budget, status])
+        models.append([entry.shown, trained_text(entry), budget, status])
     return [Paragraph(text),
             Table(["setting", "value"], [list(s) for s in settings], caption="Settings"),
             Table(["model", "trained on", "training (steps, minutes of training steps)",

@@ -186,6 +186,24 @@ def test_table_cells_carry_intervals_that_hold_the_value(report):
     assert cells[0][0] == f"{epe:.2f}" and float(cells[0][2]) > float(cells[0][1])
 
 
+def test_real_pairs_get_the_photometric_error_and_its_ratio_to_sgbm(report):
+    section = _section((report["out"] / "report.md").read_text(), "2.")
+    table = section.split("| photometric L1 | ÷ SGBM |")[1].split("\n\n")[0]
+    rows = {line.split(" | ")[0]: line.split(" | ") for line in table.splitlines()
+            if line.startswith("| ")}
+    l1 = {spec: _score(report, spec, "motorcycle")["per_image"][0]["photometric"]["l1"]
+          for spec in ("ssd", "sgbm")}
+    # One pair at 1/8 size: the bare pooled value, no interval.
+    assert rows["| ssd"][-2] == f"{l1['ssd']:.2f}" and rows["| sgbm"][-2] == f"{l1['sgbm']:.2f}"
+    assert rows["| sgbm"][-1] == "1.00 |"
+    assert rows["| ssd"][-1] == f"{l1['ssd'] / l1['sgbm']:.2f} |"
+    assert 0 < l1["sgbm"] < 255
+    # ... and the targets table divides by SGBM's on the same frames.
+    targets = section.split("Generalization targets")[1]
+    sgbm = next(line for line in targets.splitlines() if line.startswith("| sgbm |"))
+    assert sgbm.count("1.00 (–)") == 3
+
+
 def test_the_papers_rows_stand_in_their_own_table(report):
     section = _section((report["out"] / "report.md").read_text(), "1.")
     paper, measured = section.split("**Protocol 1")

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import torch
 
 from dicc.evaluation.report.models import Entry, adaptation_data, training_budget, training_data
-from dicc.evaluation.report.sections import _seen_mark, _trained, zero_shot_entries
+from dicc.evaluation.report.sections import _seen_mark, trained_text, zero_shot_entries
 from dicc.hub.resolve import LoadedModel
 
 PHOTO = {"spec": "photo.h5", "name": "rds", "params": {"texture": "photo", "dot_size": 3}}
@@ -29,7 +29,7 @@ def _entry(sidecar: dict | None) -> Entry:
 def test_a_trained_checkpoint_is_trained_on_its_own_data():
     entry = _entry({"dataset": DOTS})
     assert (entry.trained_on, entry.train_params, entry.adapted_on) == ("rds", DOTS["params"], "")
-    assert _trained(entry) == "RDS (random dots)"
+    assert trained_text(entry) == "RDS (random dots)"
     assert _seen_mark(entry, "rds") == " (own)" and _seen_mark(entry, "photo") == ""
 
 
@@ -37,13 +37,13 @@ def test_an_adapted_checkpoint_is_trained_on_its_bases_data_and_adapted_on_its_o
     # dicc-photo adapted on Motorcycle: photo-trained, not "trained on motorcycle".
     entry = _entry({"dataset": MOTORCYCLE, "adaptation": {"from": {"dataset": PHOTO}}})
     assert (entry.trained_on, entry.adapted_on) == ("photo", "motorcycle")
-    assert _trained(entry) == "photo texture, adapted on motorcycle (no labels)"
+    assert trained_text(entry) == "photo texture, adapted on motorcycle (no labels)"
     assert _seen_mark(entry, "motorcycle") == " (adapted)"
     assert _seen_mark(entry, "photo") == " (own)" and _seen_mark(entry, "rds") == ""
     # Adapted on random dots: RDS is where it adapted, not its training domain.
     dots = _entry({"dataset": DOTS, "adaptation": {"from": {"dataset": PHOTO}}})
     assert dots.train_params == PHOTO["params"] and _seen_mark(dots, "rds") == " (adapted)"
-    assert _trained(dots) == "photo texture, adapted on RDS (random dots) (no labels)"
+    assert trained_text(dots) == "photo texture, adapted on RDS (random dots) (no labels)"
 
 
 def test_an_adaptation_that_did_not_record_its_base_says_unknown():
