@@ -54,6 +54,7 @@ PRETRAINED: dict[str, str] = {
     "regression-rds": "dicc train --model regression --data rds.h5 --out runs/regression-rds",
     "dicc-photo": "dicc train --model dicc-unet --data photo.h5 --out runs/dicc-photo",
     "regression-photo": "dicc train --model regression --data photo.h5 --out runs/regression-photo",
+    "baseline3d-photo": "dicc train --model baseline3d --data photo.h5 --out runs/baseline3d-photo",
 }
 CHECKPOINT_SUFFIXES = (".safetensors", ".json")
 

@@ -23,6 +23,8 @@ FRAMES = 4
 # fp16 weights, fp32 inference). The margin absorbs BLAS/thread differences only; a change
 # that breaks a model moves these by far more.
 MEASURED = {
+    ("baseline3d-photo", "photo"): {"epe": 1.616, "bad_3": 12.607},
+    ("baseline3d-photo", "rds"): {"epe": 1.703, "bad_3": 8.837},
     ("baseline3d-rds", "rds"): {"epe": 0.875, "bad_3": 4.590},
     ("dicc-photo", "rds"): {"epe": 4.139, "bad_3": 39.272},
     ("dicc-photo", "photo"): {"epe": 1.921, "bad_3": 13.912},
