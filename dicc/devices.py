@@ -32,12 +32,25 @@ def pick_device(name: str, local_rank: int = 0) -> torch.device:
     return torch.device(name)
 
 
+def cpu_bf16_supported() -> bool:
+    """True where oneDNN runs bf16 convolutions on this CPU (AVX-512 BW, VL and DQ, or
+    AVX-NE-CONVERT); elsewhere bf16 autocast fails inside the first convolution."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch without the probe: let oneDNN decide
+        return True
+
+
 def autocast(device: torch.device, precision: str) -> AbstractContextManager:
     """The autocast context of `precision` on `device` (a no-op for fp32)."""
     if check_precision(precision) == "fp32":
         return nullcontext()
     if precision == "fp16" and device.type != "cuda":
         raise UsageError("precision fp16 needs a CUDA device; on the CPU use bf16")
+    if precision == "bf16" and device.type == "cpu" and not cpu_bf16_supported():
+        raise UsageError("precision bf16 needs a CPU with AVX-512 (BW, VL, DQ) or "
+                         "AVX-NE-CONVERT for its convolutions, and this one has neither: "
+                         "use fp32")
     return torch.autocast(device.type, dtype=DTYPES[precision])
 
 

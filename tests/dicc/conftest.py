@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from dicc.devices import cpu_bf16_supported
 from rdsgen import RDSParams
 from rdsgen.generate import encoded_frame
 from rdsgen.io import DatasetWriter
@@ -48,3 +49,12 @@ def small_pair():
     generator = torch.Generator().manual_seed(0)
     shape = (2, 3, SMALL_HEIGHT, SMALL_WIDTH)
     return torch.rand(shape, generator=generator), torch.rand(shape, generator=generator)
+
+
+@pytest.fixture
+def cpu_bf16() -> None:
+    """Skips a test of bf16 on the CPU where this CPU has no bf16 convolutions (there
+    ``--precision bf16`` is refused, as tests/dicc/train/test_train.py shows)."""
+    if not cpu_bf16_supported():
+        pytest.skip("this CPU has no bf16 convolutions (oneDNN needs AVX-512 BW/VL/DQ or "
+                    "AVX-NE-CONVERT)")

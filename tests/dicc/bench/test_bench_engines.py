@@ -58,7 +58,7 @@ def test_compare_gives_max_and_mean_differences_and_the_accuracy_change(tmp_path
     assert "error: RuntimeError: Exception from core.cpp: FakeQuantize on weights" in table
 
 
-def test_the_user_call_row_is_measured_and_scored_against_the_plain_path():
+def test_the_user_call_row_is_measured_and_scored_against_the_plain_path(cpu_bf16):
     config = BenchConfig(cases=("dicc-plain?precision=fp32", "dicc-user"), sizes=(TINY,),
                          precisions=("bf16",),
                          repeats=1, warmup=0, isolate=False, peak=False, flops=False,

@@ -7,7 +7,7 @@ from dicc.cli import main
 from dicc.hub import engines
 
 
-def test_eval_runs_the_torch_engine_in_bf16_and_records_it(dicc_run, rds_file, tmp_path):
+def test_eval_runs_the_torch_engine_in_bf16_and_records_it(dicc_run, rds_file, tmp_path, cpu_bf16):
     done = dicc_run("eval", "--model", "dicc-rds", "--data", rds_file, "--limit", "1",
                     "--device", "cpu", "--engine", "torch", "--precision", "bf16",
                     "--out", tmp_path / "r.json")

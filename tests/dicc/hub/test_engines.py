@@ -69,7 +69,9 @@ def _differences(out: dict[str, torch.Tensor], plain: dict[str, torch.Tensor]) -
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_load_pretrained_with_a_precision_is_the_bench_path_as_a_plain_call(
-        precision, pair, plain):
+        precision, pair, plain, request):
+    if precision == "bf16":
+        request.getfixturevalue("cpu_bf16")  # skips where this CPU has no bf16 convolutions
     model = dicc.load_pretrained("dicc-rds", precision=precision)
     assert model.precision == precision and f"precision={precision}" in repr(model)
     assert model.matching_mode == "chunked" and model.matching_impl == "fast"

@@ -148,7 +148,7 @@ def test_outputs_match_the_plain_path(peaked_dicc, pair, plain_outputs, impl, mo
         assert (out[key] - plain_outputs[key]).abs().max() <= DISP_PX
 
 
-def test_bf16_autocast_stays_close_to_plain_fp32(peaked_dicc, pair, plain_outputs):
+def test_bf16_autocast_stays_close_to_plain_fp32(peaked_dicc, pair, plain_outputs, cpu_bf16):
     peaked_dicc.matching_impl = "fast"
     try:
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import dicc
+from dicc import devices
 from dicc.errors import UsageError
 from dicc.hub import checkpoint
 from dicc.train import loop as trainer
@@ -129,7 +130,13 @@ def test_fp16_on_the_cpu_is_refused(cfg):
         train(dataclasses.replace(cfg, precision="fp16", device="cpu"))
 
 
-def test_bf16_autocast_trains_with_finite_loss(cfg, tmp_path):
+def test_bf16_on_a_cpu_without_bf16_convolutions_is_refused(cfg, monkeypatch):
+    monkeypatch.setattr(devices, "cpu_bf16_supported", lambda: False)
+    with pytest.raises(UsageError, match="bf16 needs a CPU with AVX-512.*use fp32"):
+        train(dataclasses.replace(cfg, precision="bf16", device="cpu"))
+
+
+def test_bf16_autocast_trains_with_finite_loss(cfg, tmp_path, cpu_bf16):
     result = train(dataclasses.replace(cfg, precision="bf16", steps=2, val_data="none"))
     losses = [e["loss"] for e in read_log(tmp_path / "run" / "metrics.jsonl")
               if e["kind"] == "train"]
