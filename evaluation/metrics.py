@@ -16,7 +16,7 @@ width ratio, as the Middlebury SDK does.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -172,12 +172,14 @@ class PooledMetrics:
         return out
 
 
-def mean_per_image(per_image: list[Mapping[str, float]]) -> dict[str, float]:
-    """Average of per-image metrics, skipping images where a metric is NaN."""
+def mean_per_image(per_image: list[Mapping[str, float]],
+                   keys: Sequence[str] = KEYS) -> dict[str, float]:
+    """Average of per-image metrics (``keys`` of each mapping), skipping images where a
+    metric is NaN."""
     if not per_image:
-        return dict.fromkeys(KEYS, float("nan"))
+        return dict.fromkeys(keys, float("nan"))
     out = {}
-    for key in KEYS:
+    for key in keys:
         values = np.array([m[key] for m in per_image], dtype=np.float64)
         finite = values[np.isfinite(values)]
         out[key] = float(finite.mean()) if finite.size else float("nan")

@@ -329,8 +329,8 @@ def evaluate(
             for r in present
         },
         pooled={r: pooled[r].result() for r in present},
-        photometric={"pooled": views.mean(), "per_image_mean": {
-            key: _nanmean([row["photometric"][key] for row in rows]) for key in views.mean()}},
+        photometric={"pooled": views.mean(), "per_image_mean": mean_per_image(
+            [row["photometric"] for row in rows], keys=tuple(views.mean()))},
         runtime={
             "mean_s": statistics.fmean(times),
             "median_s": statistics.median(times),
@@ -340,11 +340,6 @@ def evaluate(
         },
         memory=memory.result(),
     )
-
-
-def _nanmean(values: list[float]) -> float:
-    finite = [v for v in values if not np.isnan(v)]
-    return statistics.fmean(finite) if finite else float("nan")
 
 
 def _score(

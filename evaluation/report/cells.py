@@ -64,13 +64,17 @@ def cell(score: Score, key: str, region: str = "all", digits: int = 2) -> str:
     return interval(score, key, region).text(digits)
 
 
-def ratio(score: Score, reference: Score, key: str, region: str = "all") -> str:
-    """``"1.93"``: the pooled metric of ``score`` over that of ``reference`` (a target such as
-    "within 1.25x of SGBM's"); ``"–"`` when either has no value."""
+def ratio_value(score: Score, reference: Score, key: str, region: str = "all") -> float:
+    """The pooled metric of ``score`` over that of ``reference`` (a target such as "within
+    1.25x of SGBM's"); NaN when either has no value."""
     value, base = (interval(s, key, region).estimate for s in (score, reference))
-    if not (math.isfinite(value) and math.isfinite(base)) or base <= 0:
-        return "–"
-    return f"{value / base:.2f}"
+    return value / base if math.isfinite(value) and math.isfinite(base) and base > 0 else math.nan
+
+
+def ratio(score: Score, reference: Score, key: str, region: str = "all") -> str:
+    """:func:`ratio_value` as a cell: ``"1.93"``, ``"–"`` without a value."""
+    value = ratio_value(score, reference, key, region)
+    return f"{value:.2f}" if math.isfinite(value) else "–"
 
 
 def pair(score: Score) -> str:

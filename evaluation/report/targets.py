@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-from dicc.evaluation.report.cells import PHOTOMETRIC, Score, interval
+from dicc.evaluation.report.cells import PHOTOMETRIC, Score, interval, ratio_value
 from dicc.evaluation.report.render import Table
 from dicc.evaluation.report.sections import trained_text
 
@@ -44,8 +44,7 @@ def merged(scores: list[Score]) -> Score:
 
 def _measure(score: Score, reference: Score, key: str, region: str) -> tuple[float, float]:
     """(pooled value of ``score``, its ratio to ``reference``'s); NaN where there is none."""
-    value, base = (interval(s, key, region).estimate for s in (score, reference))
-    return value, (value / base if math.isfinite(value) and base > 0 else math.nan)
+    return interval(score, key, region).estimate, ratio_value(score, reference, key, region)
 
 
 def _verdict(met: bool | None) -> str:
