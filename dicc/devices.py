@@ -7,6 +7,7 @@ so that ``auto``, ``cuda`` and ``bf16`` mean the same thing everywhere.
 
 from __future__ import annotations
 
+import functools
 import re
 from contextlib import AbstractContextManager, nullcontext
 
@@ -32,6 +33,7 @@ def pick_device(name: str, local_rank: int = 0) -> torch.device:
     return torch.device(name)
 
 
+@functools.cache  # the CPU does not change under a running process
 def cpu_bf16_supported() -> bool:
     """True where oneDNN runs bf16 convolutions on this CPU (AVX-512 BW, VL and DQ, or
     AVX-NE-CONVERT); elsewhere bf16 autocast fails inside the first convolution."""
