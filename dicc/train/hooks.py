@@ -32,6 +32,8 @@ if TYPE_CHECKING:  # the loop imports this module, so the type is only named her
 
 # (model, dataset, frames, device, precision, cancelled) -> (pooled metrics, display images)
 Score = Callable[..., tuple[dict[str, float], dict[str, torch.Tensor]]]
+# What each point of a run's learning curve keeps of a validation (the sidecar's val_curve).
+CURVE_METRICS = ("epe", "bad_1", "bad_3")
 
 
 class Hook:
@@ -180,6 +182,8 @@ class Validator(Hook):
             trainer.log.note(f"step {step}: validation skipped, a stop was requested")
             return
         trainer.metrics = metrics
+        trainer.curve.append({"step": step, "train_minutes": round(trainer.timer.seconds() / 60, 3),
+                              **{k: metrics[k] for k in CURVE_METRICS if k in metrics}})
         trainer.log.record(step, "val", {**metrics, "train_s": trainer.timer.seconds()})
         trainer.log.images(step, images)
         trainer.log.note(f"step {step}: val " + ", ".join(
@@ -219,6 +223,7 @@ class Checkpointer(Hook):
                 "scaler": trainer.scaler.state_dict() if trainer.scaler.is_enabled() else {},
                 "rng": session.rng_state(),
                 "best": trainer.best,
+                "curve": trainer.curve,
                 "config": trainer.cfg.to_dict(),
                 "world": trainer.ctx.world,
                 "train_seconds": trainer.timer.seconds(),

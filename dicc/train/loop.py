@@ -202,6 +202,7 @@ class Trainer:
         self.values: dict[str, float] = {}
         self.metrics: dict[str, float] = {}
         self.best: dict[str, Any] = {}
+        self.curve: list[dict[str, float]] = []  # one point per validation: the learning curve
         self.last_saved: int | None = None
         if state is not None:
             self._restore(state)
@@ -218,6 +219,7 @@ class Trainer:
         session.set_rng_state(state["rng"])
         self.step = self.last_saved = int(state["step"])
         self.best = dict(state.get("best", {}))
+        self.curve = list(state.get("curve", []))
         self.timer.before = float(state.get("train_seconds", 0.0))
         if state.get("world", 1) != self.ctx.world and self.ctx.is_main:
             print(f"note: the run had {state.get('world', 1)} process(es), now {self.ctx.world}: "
@@ -312,7 +314,7 @@ class Trainer:
         """Write checkpoint ``out/name`` with the run's sidecar (see
         :mod:`dicc.train.provenance`); TrainingDiverged when the weights are not finite."""
         sidecar = provenance.sidecar(self.cfg, self.dataset_id, self.step, self.total,
-                                     self.timer.seconds(), self.metrics)
+                                     self.timer.seconds(), self.metrics, self.curve)
         try:
             checkpoint.save_checkpoint(self.model, self.out / name, **sidecar)
         except ValueError as err:  # non-finite weights: keep the good checkpoint

@@ -90,15 +90,17 @@ def command_line(cfg: TrainConfig) -> str:
 
 
 def sidecar(cfg: TrainConfig, dataset: dict[str, Any], step: int, total: int,
-            seconds: float, metrics: dict[str, float]) -> dict[str, Any]:
+            seconds: float, metrics: dict[str, float],
+            curve: list[dict[str, float]] | None = None) -> dict[str, Any]:
     """Keyword arguments of :func:`dicc.hub.checkpoint.save_checkpoint` for a checkpoint of
     this run at `step` of `total`, after `seconds` of training steps; `dataset` is the
-    training data's fingerprint (:func:`dicc.train.data.fingerprint`)."""
+    training data's fingerprint (:func:`dicc.train.data.fingerprint`), `curve` the
+    validations so far (``val_curve``: step, train_minutes, epe, bad_3 of each)."""
     return {
         "config": portable_config(cfg),
         "dataset": {**dataset, "spec": portable_spec(dataset["spec"])},
         "step": step,
         "metrics": metrics,
         "extra": {"command": command_line(cfg), "total_steps": total,
-                  "train_minutes": round(seconds / 60, 3)},
+                  "train_minutes": round(seconds / 60, 3), "val_curve": list(curve or [])},
     }

@@ -8,6 +8,7 @@ name or path that means nothing is a UsageError, as in ``dicc eval``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,13 +20,16 @@ from dicc.hub.resolve import PRETRAINED, LoadedModel, resolve_model
 
 USER_SOURCES = ("factory", "torchscript", "onnx", "python")
 REFERENCE_MODELS = ("ssd", "sgbm")  # no training data: the anchors of every table
+DOT_DOMAINS = ("rds", "rds-random", "mix")  # training domains with labelled random dots
+CURVE_FLAT = 0.05  # a last change of validation EPE within 5 % either way: a flat curve
 
 
 @dataclass
 class Entry:
     """One model of the report. ``loaded`` is None when it is not available, and then
-    ``missing`` says how to get it. ``trained_on``: ``rds`` (random dots), ``photo``
-    (rdsgen's photo texture), ``nothing`` (SSD, SGBM), another dataset's name, or
+    ``missing`` says how to get it. ``trained_on``: ``rds`` (random dots), ``rds-random``
+    (random dots, statistics drawn per frame), ``photo``, ``photo2`` (rdsgen's textures),
+    ``mix`` (textures drawn per frame), ``nothing`` (SSD, SGBM), another dataset's name, or
     ``unknown``; ``train_params``: the rdsgen parameters of its training data; ``adapted_on``:
     the domain of the frames ``dicc adapt`` updated it on without labels ("" if none)."""
 
@@ -145,6 +149,29 @@ def training_budget(loaded: LoadedModel) -> str:
     return f"adapted without labels: {text}" if adapted else text
 
 
+def learning_curve(sidecar: dict[str, Any] | None, points: int = 3) -> str:
+    """The last ``points`` validations of the run that made a checkpoint (its sidecar's
+    ``val_curve``, validation EPE on the run's own validation frames) and their trend: the
+    last change of EPE beyond :data:`CURVE_FLAT` either way is "still falling" or "rising",
+    within it "flat". "not recorded" for checkpoints made before the curve was kept (and for
+    models without a checkpoint: "–")."""
+    if not isinstance(sidecar, dict):
+        return "–"
+    curve = [p for p in sidecar.get("val_curve") or [] if isinstance(p.get("epe"), (int, float))]
+    if not curve:
+        return "not recorded"
+    last = curve[-points:]
+    steps = (f"step {last[0]['step']}" if len(last) == 1
+             else f"steps {last[0]['step']}-{last[-1]['step']}")
+    text = " → ".join(f"{p['epe']:.2f}" for p in last) + f" ({steps})"
+    if len(curve) < 2:
+        return f"{text}: one validation"
+    change = curve[-1]["epe"] / curve[-2]["epe"] - 1 if curve[-2]["epe"] > 0 else math.nan
+    trend = ("still falling" if change < -CURVE_FLAT else "rising" if change > CURVE_FLAT
+             else "flat")
+    return f"{text}: {trend}, {change:+.0%} at the last"
+
+
 def adaptation_data(loaded: LoadedModel) -> str:
     """Domain name of the frames that ``dicc adapt`` updated ``loaded`` on ("" if none)."""
     sidecar = loaded.checkpoint or {}
@@ -152,14 +179,32 @@ def adaptation_data(loaded: LoadedModel) -> str:
 
 
 def _domain(dataset: Any) -> tuple[str, dict[str, Any] | None]:
-    """(domain name, rdsgen parameters or None) of a checkpoint's dataset fingerprint."""
+    """(domain name, rdsgen parameters or None) of a checkpoint's dataset fingerprint.
+
+    An rdsgen file names its domain by its texture: ``rds`` (dots, one statistic for every
+    frame), ``rds-random`` (dots, statistics drawn per frame: ``rdsgen --preset robust``),
+    ``photo``, ``photo2``; when the texture itself is drawn per frame, ``mix`` (dots among
+    them) or ``photo-mix`` (photo textures only)."""
     dataset = dataset if isinstance(dataset, dict) else {}
     params = dataset.get("params")
-    if isinstance(params, dict) and params.get("texture") == "dots":
-        return "rds", params
-    if isinstance(params, dict) and params.get("texture") == "photo":
-        return "photo", params
-    return dataset.get("name") or "unknown", None
+    if not isinstance(params, dict) or "texture" not in params:
+        return dataset.get("name") or "unknown", None
+    vary = params.get("vary") if isinstance(params.get("vary"), dict) else {}
+    drawn = vary.get("texture")
+    textures = set(next(iter(drawn.values()))) if isinstance(drawn, dict) and drawn else set()
+    textures = textures or {params["texture"]}
+    if len(textures) > 1:
+        return ("mix" if "dots" in textures else "photo-mix"), params
+    texture = textures.pop()
+    if texture == "dots":
+        return ("rds-random" if vary else "rds"), params
+    return str(texture), params
+
+
+def saw_dots(trained_on: str) -> bool:
+    """Whether a model trained on domain ``trained_on`` (see :func:`training_data`) was shown
+    random dots with labels: protocol 1's models rather than zero-shot ones."""
+    return trained_on in DOT_DOMAINS
 
 
 def _planned_domain(name: str) -> str:

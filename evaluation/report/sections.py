@@ -37,7 +37,7 @@ from dicc.evaluation.report.figures import (
     pick_probes,
     sweep_png,
 )
-from dicc.evaluation.report.models import USER_SOURCES, Entry, training_budget
+from dicc.evaluation.report.models import USER_SOURCES, Entry, saw_dots, training_budget
 from dicc.evaluation.report.render import Grid, Paragraph, Picture, Section, Table
 from dicc.evaluation.runner import infer
 from dicc.evaluation.statistics import RESAMPLES
@@ -53,8 +53,11 @@ PAPER_RDS = (
     ("DICC (paper)", "RDS, fine-tuned 200 epochs", (1.02, 5.45, 3.59, 2.93)),
     ("MADNet (paper)", "RDS, self-supervised adaptation", (51.21, 99.42, 98.84, 98.26)),
 )
-TRAINED_ON = {"rds": "RDS (random dots)", "photo": "photo texture", "nothing": "nothing (no "
-              "learning)", "unknown": "unknown"}
+TRAINED_ON = {"rds": "RDS (random dots)", "rds-random": "RDS, statistics drawn per frame",
+              "photo": "photo texture", "photo2": "photo2 texture (more photos, procedural)",
+              "mix": "dots and photos, statistics drawn per frame",
+              "photo-mix": "photo textures drawn per frame",
+              "nothing": "nothing (no learning)", "unknown": "unknown"}
 SWEEP_METRICS = {"epe": "EPE (px)", "bad_3": "bad-3 (%)"}
 WARMUP = 2  # untimed calls before the cells whose runtimes section 6 reports
 CI_NOTE = (f"Cells: value [95 % interval], a percentile bootstrap over frames ({RESAMPLES} "
@@ -127,8 +130,8 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
                            "frames are not these, so compare by order of magnitude only."))
     columns = ["model", "trained on", "EPE", "bad-1", "bad-2", "bad-3", "EPE noc",
                "bad-3 noc", "frames"]
-    first = [e for e in plan.entries if e.trained_on in ("rds", "nothing")]
-    second = [e for e in plan.entries if e.trained_on != "rds"]
+    first = [e for e in plan.entries if saw_dots(e.trained_on) or e.trained_on == "nothing"]
+    second = [e for e in plan.entries if not saw_dots(e.trained_on)]
     for number, (title, entries) in enumerate(
         (("Protocol 1: trained on RDS, tested on RDS", first),
          ("Protocol 2: zero-shot, trained on the photo domain (or anything but RDS)", second)),
@@ -169,13 +172,13 @@ def rds_tables(plan: Plan, scores: Scores) -> Section:
 def zero_shot_entries(plan: Plan) -> list[Entry]:
     """The learned models of protocol 2: trained on anything but RDS (SSD and SGBM, which
     learn nothing, are left out; they anchor protocol 1's comparisons)."""
-    return [e for e in plan.available if e.trained_on not in ("rds", "nothing")]
+    return [e for e in plan.available if not saw_dots(e.trained_on) and e.trained_on != "nothing"]
 
 
 def compared_entries(plan: Plan) -> list[Entry]:
     """The models that paired comparisons cover: those trained on RDS (DICC, Baseline3D,
     regression), SGBM, and users' networks; all available ones if that leaves fewer than 2."""
-    chosen = [e for e in plan.available if e.trained_on == "rds" or e.spec == "sgbm"
+    chosen = [e for e in plan.available if saw_dots(e.trained_on) or e.spec == "sgbm"
               or e.loaded.source in USER_SOURCES]
     return chosen if len(chosen) >= 2 else plan.available
 
@@ -207,17 +210,32 @@ def _label(key: str) -> str:
 
 
 def _training_mismatch(plan: Plan, entries: list[Entry]) -> str:
-    """Which RDS-trained models saw other statistics than the test set has."""
+    """Which models trained on random dots saw other statistics than the test set has: a
+    fixed other value, or statistics drawn per frame (in rdsgen's ``LO:HI`` and ``A,B``)."""
     test = plan.reference_params.to_dict()
     notes = []
     for entry in entries:
-        if entry.trained_on != "rds" or not entry.train_params:
+        if not saw_dots(entry.trained_on) or not entry.train_params:
             continue
+        vary = entry.train_params.get("vary") or {}
         changed = [f"{k}={entry.train_params.get(k)!r}" for k in test
-                   if k not in LAYOUT_FIELDS and entry.train_params.get(k) != test[k]]
+                   if k not in LAYOUT_FIELDS and k not in vary
+                   and entry.train_params.get(k) != test[k]]
+        drawn = [f"{k} {_spread(spread)}" for k, spread in vary.items()]
         if changed:
             notes.append(f"{entry.shown} was trained on RDS with {', '.join(changed)}.")
+        if drawn:
+            notes.append(f"{entry.shown} was trained on statistics drawn per frame: "
+                         f"{', '.join(drawn)}.")
     return " ".join(notes)
+
+
+def _spread(spread: dict[str, list]) -> str:
+    """rdsgen's notation of a per-frame spread: {"range": [1, 4]} -> 1:4, {"choice": [2, 4]}
+    -> 2,4."""
+    (kind, values), = spread.items()
+    return (":" if kind == "range" else ",").join(f"{v:g}" if isinstance(v, float) else str(v)
+                                                  for v in values)
 
 
 # ---------------------------------------------------------------------------- 2. cross-domain

@@ -10,6 +10,10 @@ whether it generalizes better than a classical matcher and by how much it misses
 - **Real pairs** (Motorcycle and every ``--data`` benchmark, labelled or not), pooled: the
   photometric error (:mod:`dicc.evaluation.photometric`) within :data:`PHOTOMETRIC_RATIO` of
   SGBM's.
+
+A last column gives the learning curve of the run that made each checkpoint
+(:func:`dicc.evaluation.report.models.learning_curve`), so that a missed target reads with
+whether more steps were still helping.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from dicc.evaluation.report.cells import PHOTOMETRIC, Score, interval, ratio_value
+from dicc.evaluation.report.models import CURVE_FLAT, learning_curve
 from dicc.evaluation.report.render import Table
 from dicc.evaluation.report.sections import trained_text
 
@@ -83,10 +88,12 @@ def table(plan: Plan, scores: Scores) -> Table:
         rows.append([entry.shown, trained_text(entry),
                      *_cells(bad3, bad3_share, 1, verdicts[0]),
                      *_cells(epe, epe_ratio, 2, verdicts[1]),
-                     *_cells(photo, photo_ratio, 2, verdicts[2])])
+                     *_cells(photo, photo_ratio, 2, verdicts[2]),
+                     learning_curve(entry.loaded.checkpoint)])
     return Table(
         ["model", "trained on", "RDS, other statistics: noc bad-3 %", "÷ SGBM",
-         "Motorcycle EPE", "÷ SGBM", "real pairs: photometric L1", "÷ SGBM"], rows,
+         "Motorcycle EPE", "÷ SGBM", "real pairs: photometric L1", "÷ SGBM",
+         "learning curve: validation EPE"], rows,
         caption="Generalization targets, each against SGBM on the same frames",
         note=(f"RDS, other statistics: the RDS columns above that change one property of the "
               f"test statistics ({', '.join(HELD_OUT_RDS)}), pooled over their frames; target "
@@ -96,6 +103,11 @@ def table(plan: Plan, scores: Scores) -> Table:
               f"benchmark, with or without ground truth; target within {PHOTOMETRIC_RATIO:g} "
               f"x SGBM's photometric error. Ratios are of pooled values, without intervals; "
               f"'–': not scored (a model or domain left out, or SGBM not among the models). "
-              f"A model trained on randomized statistics may have seen these RDS ones."),
+              f"A model trained on randomized statistics may have seen these RDS ones. "
+              f"Learning curve: the last validations of the run that made the checkpoint, "
+              f"on its own validation frames; 'still falling' (or 'rising') when the last "
+              f"change of EPE exceeds {CURVE_FLAT:.0%}, 'flat' within it: a missed target "
+              f"with a falling curve may be a matter of steps, with a flat one of data or "
+              f"model; 'not recorded' for checkpoints made before runs kept their curve."),
         name="targets",
     )

@@ -47,6 +47,11 @@ def test_loop_runs_logs_and_checkpoints(cfg, tmp_path):
     assert info["step"] == 4 and info["dataset"]["samples"] == 4 and info["config"]["lr"] == 1e-3
     assert checkpoint.read_sidecar(run / "best")["step"] == result.best["step"]
     assert dicc.load_checkpoint(run / "last").config.max_disp == 12
+    # The sidecar carries the learning curve: one point per validation, as logged.
+    vals = [e for e in log if e["kind"] == "val"]
+    assert [p["step"] for p in info["val_curve"]] == [2, 4]
+    assert [p["epe"] for p in info["val_curve"]] == pytest.approx([e["epe"] for e in vals])
+    assert {"bad_1", "bad_3", "train_minutes"} <= set(info["val_curve"][0])
     assert any((run / "tensorboard").iterdir())
     # The weights moved: training did something.
     fresh = dicc.build_model("dicc", max_disp=12).state_dict()
@@ -70,6 +75,11 @@ def test_resume_matches_an_uninterrupted_run_bit_for_bit(cfg, tmp_path):
     assert any(not torch.equal(a[k], halfway[k]) for k in a)
     log = read_log(tmp_path / "split" / "metrics.jsonl")
     assert [e["step"] for e in log if e["kind"] == "train"] == [1, 2, 3, 4]
+    # The learning curve continues across the resume instead of restarting.
+    curves = [checkpoint.read_sidecar(tmp_path / run / "last")["val_curve"]
+              for run in ("whole", "split")]
+    assert [p["step"] for p in curves[1]] == [2, 4]
+    assert [p["epe"] for p in curves[1]] == [p["epe"] for p in curves[0]]
 
 
 def test_fine_tune_starts_from_the_init_weights(cfg, tmp_path):

@@ -4,10 +4,23 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import pytest
 import torch
 
-from dicc.evaluation.report.models import Entry, adaptation_data, training_budget, training_data
-from dicc.evaluation.report.sections import _seen_mark, trained_text, zero_shot_entries
+from dicc.evaluation.report.models import (
+    Entry,
+    adaptation_data,
+    learning_curve,
+    saw_dots,
+    training_budget,
+    training_data,
+)
+from dicc.evaluation.report.sections import (
+    _seen_mark,
+    _training_mismatch,
+    trained_text,
+    zero_shot_entries,
+)
 from dicc.hub.resolve import LoadedModel
 
 PHOTO = {"spec": "photo.h5", "name": "rds", "params": {"texture": "photo", "dot_size": 3}}
@@ -76,3 +89,47 @@ def test_the_zero_shot_comparison_takes_the_learned_models_not_trained_on_rds():
     sgbm = _entry(None)  # no checkpoint: trained on nothing
     plan = SimpleNamespace(available=[dots, photo, sgbm, user])
     assert zero_shot_entries(plan) == [photo, user]
+
+
+def _params(kind: str = "dots", **vary) -> dict:
+    """rdsgen parameters of texture ``kind``; ``vary``: field -> spread drawn per frame (a
+    drawn texture keeps ``kind`` as its bound, as rdsgen writes it)."""
+    fixed = {"texture": kind, "dot_size": 3}
+    return {**fixed, "vary": vary} if vary else fixed
+
+
+@pytest.mark.parametrize(("params", "domain", "dots"), [
+    (_params(), "rds", True),
+    (_params(dot_size={"range": [1, 4]}), "rds-random", True),
+    (_params("photo2"), "photo2", False),
+    (_params(texture={"choice": ["dots", "photo2"]}, noise={"range": [0.0, 8.0]}), "mix", True),
+    (_params(texture={"choice": ["photo", "photo2"]}), "photo-mix", False),
+])
+def test_the_training_domain_is_named_by_its_textures_and_whether_statistics_vary(
+        params, domain, dots):
+    entry = _entry({"dataset": {"spec": "x.h5", "name": "rds", "params": params}})
+    assert (entry.trained_on, entry.train_params) == (domain, params)
+    assert saw_dots(entry.trained_on) is dots
+    assert trained_text(entry) != domain  # every domain has words in the tables
+
+
+def test_statistics_drawn_per_frame_are_noted_beside_the_protocol_1_table():
+    drawn = _entry({"dataset": {"params": {**_params(dot_size={"range": [1, 4]},
+                                                     dot_levels={"choice": [2, 4, 16]}),
+                                           "dot_size": 4, "dot_levels": 16}}})
+    fixed = _entry({"dataset": {"params": {**_params(), "dot_size": 1, "dot_levels": 2}}})
+    test = SimpleNamespace(to_dict=lambda: {"texture": "dots", "dot_size": 3, "dot_levels": 2})
+    note = _training_mismatch(SimpleNamespace(reference_params=test), [drawn, fixed])
+    assert note == ("x was trained on statistics drawn per frame: dot_size 1:4, dot_levels "
+                    "2,4,16. x was trained on RDS with dot_size=1.")
+
+
+def test_the_learning_curve_reads_its_trend_from_the_last_two_validations():
+    def curve(*epes):
+        return {"val_curve": [{"step": 100 * (i + 1), "epe": e} for i, e in enumerate(epes)]}
+
+    assert learning_curve(curve(3.0, 2.0, 1.98, 1.97)) == (
+        "2.00 → 1.98 → 1.97 (steps 200-400): flat, -1% at the last")
+    assert learning_curve(curve(2.0, 2.5)).endswith("rising, +25% at the last")
+    assert learning_curve(curve(2.0)) == "2.00 (step 100): one validation"
+    assert learning_curve({"step": 1}) == "not recorded" and learning_curve(None) == "–"

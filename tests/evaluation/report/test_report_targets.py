@@ -32,13 +32,17 @@ def _scores(spec: str, bad3: float, epe: float, l1: float, real=(MOTORCYCLE,)) -
     return scores
 
 
-def _plan(*specs: str, real=(MOTORCYCLE,)) -> SimpleNamespace:
-    entries = [SimpleNamespace(spec=s, shown=s, trained_on="rds", adapted_on="") for s in specs]
+def _plan(*specs: str, real=(MOTORCYCLE,), curves: dict | None = None) -> SimpleNamespace:
+    curves = curves or {}
+    entries = [SimpleNamespace(spec=s, shown=s, trained_on="rds", adapted_on="",
+                               loaded=SimpleNamespace(checkpoint=curves.get(s)))
+               for s in specs]
     return SimpleNamespace(available=entries, real=[SimpleNamespace(key=k) for k in real])
 
 
-def _table(scores: dict, *specs: str, real=(MOTORCYCLE,)) -> dict[str, list[str]]:
-    built = table(_plan(*specs, real=real), scores)
+def _table(scores: dict, *specs: str, real=(MOTORCYCLE,),
+           curves: dict | None = None) -> dict[str, list[str]]:
+    built = table(_plan(*specs, real=real, curves=curves), scores)
     assert built.columns[2].startswith("RDS, other statistics")
     return {row[0]: row for row in built.rows}
 
@@ -47,8 +51,10 @@ def test_a_model_that_beats_every_target_is_met_and_sgbm_is_the_reference():
     scores = {**_scores("sgbm", bad3=10.0, epe=3.0, l1=6.0),
               **_scores("good", bad3=4.0, epe=2.5, l1=7.0)}
     rows = _table(scores, "sgbm", "good")
-    assert rows["sgbm"][2:] == ["10.0", "1.00 (–)", "3.00", "1.00 (–)", "6.00", "1.00 (–)"]
-    assert rows["good"][2:] == ["4.0", "0.40 (met)", "2.50", "0.83 (met)", "7.00", "1.17 (met)"]
+    assert rows["sgbm"][2:] == ["10.0", "1.00 (–)", "3.00", "1.00 (–)", "6.00", "1.00 (–)",
+                                "–"]
+    assert rows["good"][2:] == ["4.0", "0.40 (met)", "2.50", "0.83 (met)", "7.00", "1.17 (met)",
+                                "–"]
 
 
 @pytest.mark.parametrize(("bad3", "why"), [(BAD3_LIMIT + 0.5, "above the limit"),
@@ -65,7 +71,19 @@ def test_the_dot_target_needs_both_the_limit_and_half_of_sgbm(bad3, why):
 def test_a_missing_domain_or_reference_leaves_its_cells_empty():
     scores = _scores("m", bad3=1.0, epe=1.0, l1=5.0, real=())
     rows = _table(scores, "m", real=())  # no Motorcycle, no real pair, no SGBM
-    assert rows["m"][2:] == ["1.0", "–", "–", "–", "–", "–"]
+    assert rows["m"][2:] == ["1.0", "–", "–", "–", "–", "–", "–"]
+
+
+def test_a_missed_target_reads_with_the_learning_curve_of_its_run():
+    falling = {"val_curve": [{"step": s, "epe": e} for s, e in ((400, 5.22), (800, 2.12),
+                                                                 (1200, 1.82))]}
+    scores = {**_scores("sgbm", bad3=10.0, epe=3.0, l1=6.0),
+              **_scores("m", bad3=8.0, epe=3.5, l1=9.0),
+              **_scores("old", bad3=8.0, epe=3.5, l1=9.0)}
+    rows = _table(scores, "sgbm", "m", "old", curves={"m": falling, "old": {"step": 1000}})
+    assert rows["m"][3] == "0.80 (missed)"
+    assert rows["m"][-1] == "5.22 → 2.12 → 1.82 (steps 400-1200): still falling, -14% at the last"
+    assert rows["old"][-1] == "not recorded" and rows["sgbm"][-1] == "–"
 
 
 def test_merged_pools_the_frames_of_every_domain_or_gives_none():
