@@ -29,9 +29,10 @@ class Entry:
     """One model of the report. ``loaded`` is None when it is not available, and then
     ``missing`` says how to get it. ``trained_on``: ``rds`` (random dots), ``rds-random``
     (random dots, statistics drawn per frame), ``photo``, ``photo2`` (rdsgen's textures),
-    ``mix`` (textures drawn per frame), ``nothing`` (SSD, SGBM), another dataset's name, or
-    ``unknown``; ``train_params``: the rdsgen parameters of its training data; ``adapted_on``:
-    the domain of the frames ``dicc adapt`` updated it on without labels ("" if none)."""
+    ``mix``, ``photo-mix`` (textures drawn per frame), ``nothing`` (SSD, SGBM), another
+    dataset's name, or ``unknown``; ``train_params``: the rdsgen parameters of its training
+    data; ``adapted_on``: the domain of the frames ``dicc adapt`` updated it on without labels
+    ("" if none)."""
 
     spec: str
     loaded: LoadedModel | None = None
