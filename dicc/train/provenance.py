@@ -95,7 +95,8 @@ def sidecar(cfg: TrainConfig, dataset: dict[str, Any], step: int, total: int,
     """Keyword arguments of :func:`dicc.hub.checkpoint.save_checkpoint` for a checkpoint of
     this run at `step` of `total`, after `seconds` of training steps; `dataset` is the
     training data's fingerprint (:func:`dicc.train.data.fingerprint`), `curve` the
-    validations so far (``val_curve``: step, train_minutes, epe, bad_3 of each)."""
+    validations so far (``val_curve``: step, train_minutes and the hooks' CURVE_METRICS of
+    each)."""
     return {
         "config": portable_config(cfg),
         "dataset": {**dataset, "spec": portable_spec(dataset["spec"])},

@@ -42,6 +42,7 @@ from dicc.evaluation.report.render import Grid, Paragraph, Picture, Section, Tab
 from dicc.evaluation.runner import infer
 from dicc.evaluation.statistics import RESAMPLES
 from dicc.models.stereo import round_max_disp
+from rdsgen.config import Spread
 
 if TYPE_CHECKING:
     from dicc.evaluation.report.run import Plan, Scorer
@@ -221,21 +222,14 @@ def _training_mismatch(plan: Plan, entries: list[Entry]) -> str:
         changed = [f"{k}={entry.train_params.get(k)!r}" for k in test
                    if k not in LAYOUT_FIELDS and k not in vary
                    and entry.train_params.get(k) != test[k]]
-        drawn = [f"{k} {_spread(spread)}" for k, spread in vary.items()]
+        drawn = [f"{k} {Spread(*next(iter(spread.items()))).text()}"
+                 for k, spread in vary.items()]
         if changed:
             notes.append(f"{entry.shown} was trained on RDS with {', '.join(changed)}.")
         if drawn:
             notes.append(f"{entry.shown} was trained on statistics drawn per frame: "
                          f"{', '.join(drawn)}.")
     return " ".join(notes)
-
-
-def _spread(spread: dict[str, list]) -> str:
-    """rdsgen's notation of a per-frame spread: {"range": [1, 4]} -> 1:4, {"choice": [2, 4]}
-    -> 2,4."""
-    (kind, values), = spread.items()
-    return (":" if kind == "range" else ",").join(f"{v:g}" if isinstance(v, float) else str(v)
-                                                  for v in values)
 
 
 # ---------------------------------------------------------------------------- 2. cross-domain
