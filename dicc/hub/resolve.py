@@ -55,6 +55,7 @@ PRETRAINED: dict[str, str] = {
     "dicc-photo": "dicc train --model dicc-unet --data photo.h5 --out runs/dicc-photo",
     "regression-photo": "dicc train --model regression --data photo.h5 --out runs/regression-photo",
     "baseline3d-photo": "dicc train --model baseline3d --data photo.h5 --out runs/baseline3d-photo",
+    "dicc-mix": "dicc train --model dicc --data mix.h5 --out runs/dicc-mix",
 }
 CHECKPOINT_SUFFIXES = (".safetensors", ".json")
 

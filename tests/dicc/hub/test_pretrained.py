@@ -28,6 +28,8 @@ MEASURED = {
     ("baseline3d-rds", "rds"): {"epe": 0.875, "bad_3": 4.590},
     ("dicc-photo", "rds"): {"epe": 4.139, "bad_3": 39.272},
     ("dicc-photo", "photo"): {"epe": 1.921, "bad_3": 13.912},
+    ("dicc-mix", "rds"): {"epe": 1.166, "bad_3": 7.655},
+    ("dicc-mix", "photo"): {"epe": 2.130, "bad_3": 16.503},
     ("dicc-rds", "rds"): {"epe": 0.559, "bad_3": 2.736},
     ("regression-photo", "rds"): {"epe": 10.275, "bad_3": 86.615},
     ("regression-photo", "photo"): {"epe": 5.824, "bad_3": 60.751},

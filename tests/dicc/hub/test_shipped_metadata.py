@@ -5,6 +5,8 @@ and the JSON sidecar say the same."""
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 from safetensors import safe_open
@@ -12,6 +14,7 @@ from safetensors import safe_open
 from dicc.hub.checkpoint import available_pretrained, checkpoint_files, pretrained_path
 
 SHIPPED = available_pretrained()
+README = Path(__file__).resolve().parents[3] / "README.md"
 
 
 def _strings(value) -> list[str]:
@@ -58,3 +61,12 @@ def test_shipped_sidecar_says_how_long_it_trained(name):
     header, _ = _metadata(name)
     assert 0 < header["step"] <= header["total_steps"] == header["config"]["steps"]
     assert header["train_minutes"] > 0 and header["train_minutes_note"]
+
+
+def test_readme_table_lists_every_shipped_checkpoint():
+    # The training issue: the README's table of shipped checkpoints lists them all, and
+    # nothing that is not shipped.
+    section = README.read_text(encoding="utf-8").split("### Shipped checkpoints", 1)[1]
+    section = section.split("\n#", 1)[0]
+    listed = re.findall(r"^\| `([a-z0-9-]+)` \|", section, flags=re.MULTILINE)
+    assert sorted(listed) == sorted(SHIPPED)
