@@ -56,6 +56,7 @@ PRETRAINED: dict[str, str] = {
     "regression-photo": "dicc train --model regression --data photo.h5 --out runs/regression-photo",
     "baseline3d-photo": "dicc train --model baseline3d --data photo.h5 --out runs/baseline3d-photo",
     "dicc-mix": "dicc train --model dicc --data mix.h5 --out runs/dicc-mix",
+    "dicc-rds-random": "dicc train --model dicc --data rds-random.h5 --out runs/dicc-rds-random",
 }
 CHECKPOINT_SUFFIXES = (".safetensors", ".json")
 

@@ -23,6 +23,7 @@ from pathlib import Path
 from dicc.datasets.io import atomic_write_bytes
 
 PICTURE_FOLDER = "report_files"
+_OWN_SUFFIXES = (".png", ".csv", ".tex")  # what write() puts in PICTURE_FOLDER
 NUMERIC = re.compile(r"[-+0-9.,/ %–\[\]]+(\(own\))?")  # cells drawn right-aligned
 LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
@@ -279,18 +280,26 @@ def _name_tables(document: Document) -> None:
 def write(document: Document, out: str | Path) -> dict[str, Path]:
     """Write ``out/report.html``, ``out/report.md``, ``out/report_files/*.png`` and each
     table's ``.csv`` and ``.tex`` there, each atomically; the pages last, so that a page
-    never links a file not yet written."""
+    never links a file not yet written. Then remove the ``.png``, ``.csv`` and ``.tex``
+    files of ``report_files/`` that this report did not write: left by an earlier report
+    into the same folder (tables and pictures are numbered, so adding a model renumbers
+    them), they would pass for parts of this one. Other files there are kept."""
     out = Path(out)
     names = [p.name for p in document.pictures()]
     if len(names) != len(set(names)):
         raise ValueError(f"picture names repeat: {sorted(n for n in names if names.count(n) > 1)}")
     _name_tables(document)
-    for picture in document.pictures():
-        atomic_write_bytes(out / PICTURE_FOLDER / f"{picture.name}.png", picture.png)
+    files = out / PICTURE_FOLDER
+    written = {f"{picture.name}.png": picture.png for picture in document.pictures()}
     for table in document.tables():
-        atomic_write_bytes(out / PICTURE_FOLDER / f"{table.name}.csv", to_csv(table).encode())
-        atomic_write_bytes(out / PICTURE_FOLDER / f"{table.name}.tex", to_latex(table).encode())
+        written[f"{table.name}.csv"] = to_csv(table).encode()
+        written[f"{table.name}.tex"] = to_latex(table).encode()
+    for name, data in written.items():
+        atomic_write_bytes(files / name, data)
     paths = {"markdown": out / "report.md", "html": out / "report.html"}
     atomic_write_bytes(paths["markdown"], to_markdown(document).encode())
     atomic_write_bytes(paths["html"], to_html(document).encode())
+    for stale in files.iterdir():
+        if stale.suffix in _OWN_SUFFIXES and stale.name not in written and stale.is_file():
+            stale.unlink()
     return paths

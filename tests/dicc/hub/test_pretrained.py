@@ -31,6 +31,8 @@ MEASURED = {
     ("dicc-mix", "rds"): {"epe": 1.061, "bad_3": 5.808},
     ("dicc-mix", "photo"): {"epe": 1.706, "bad_3": 10.854},
     ("dicc-rds", "rds"): {"epe": 0.559, "bad_3": 2.736},
+    ("dicc-rds-random", "rds"): {"epe": 0.696, "bad_3": 4.093},
+    ("dicc-rds-random", "photo"): {"epe": 4.527, "bad_3": 34.906},
     ("regression-photo", "rds"): {"epe": 10.275, "bad_3": 86.615},
     ("regression-photo", "photo"): {"epe": 5.824, "bad_3": 60.751},
     ("regression-rds", "rds"): {"epe": 2.105, "bad_3": 16.478},
