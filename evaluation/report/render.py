@@ -299,7 +299,7 @@ def write(document: Document, out: str | Path) -> dict[str, Path]:
     paths = {"markdown": out / "report.md", "html": out / "report.html"}
     atomic_write_bytes(paths["markdown"], to_markdown(document).encode())
     atomic_write_bytes(paths["html"], to_html(document).encode())
-    for stale in files.iterdir():
+    for stale in files.iterdir() if files.is_dir() else ():
         if stale.suffix in _OWN_SUFFIXES and stale.name not in written and stale.is_file():
             stale.unlink()
     return paths

@@ -16,3 +16,8 @@ def test_rewriting_a_report_removes_its_own_files_that_the_new_one_lacks(tmp_pat
     table = document.tables()[0].name
     assert kept == sorted([f"{table}.csv", f"{table}.tex", "notes.txt"])
     assert (tmp_path / "report.md").read_text().count(f"{table}.csv") == 1
+
+
+def test_a_report_without_tables_or_pictures_writes_its_pages(tmp_path):
+    paths = write(Document("t", [], [Section("s", [])]), tmp_path)
+    assert paths["markdown"].is_file() and paths["html"].is_file()
