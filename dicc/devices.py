@@ -8,8 +8,10 @@ so that ``auto``, ``cuda`` and ``bf16`` mean the same thing everywhere.
 from __future__ import annotations
 
 import functools
+import platform
 import re
 from contextlib import AbstractContextManager, nullcontext
+from pathlib import Path
 
 import torch
 
@@ -18,6 +20,9 @@ from dicc.precisions import check_precision
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 _DEVICE = re.compile(r"(auto|cpu|cuda(:\d+)?)")
+# The CPU features that decide which kernels and precisions run fast, as /proc/cpuinfo names
+# them: a sidecar that records them tells why two machines' minutes differ.
+_CPU_FEATURES = ("avx2", "avx512f", "avx512_bf16", "avx512_vnni", "amx_bf16", "amx_int8")
 
 
 def pick_device(name: str, local_rank: int = 0) -> torch.device:
@@ -54,6 +59,39 @@ def autocast(device: torch.device, precision: str) -> AbstractContextManager:
                          "AVX-NE-CONVERT for its convolutions, and this one has neither: "
                          "use fp32")
     return torch.autocast(device.type, dtype=DTYPES[precision])
+
+
+def _cpu_model_and_flags() -> tuple[str, set[str]]:
+    """The CPU's model name and feature flags from /proc/cpuinfo (Linux); elsewhere the
+    platform's processor string and no flags."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return platform.processor() or platform.machine() or "unknown CPU", set()
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    return name or "unknown CPU", set(fields.get("flags", "").split())
+
+
+def describe(device: torch.device) -> str:
+    """What `device` is, in one line for a checkpoint's sidecar: the GPU's name, or the CPU's
+    model, torch's thread count, the features of :data:`_CPU_FEATURES` it has and the kernels
+    torch picked; with torch's version. E.g. ``AMD EPYC CPU, 2 threads, avx2 avx512f
+    avx512_bf16 (torch kernels AVX512), torch 2.13.0+cpu``."""
+    if device.type == "cuda":
+        return (f"{torch.cuda.get_device_name(device)} (CUDA {torch.version.cuda}), "
+                f"torch {torch.__version__}")
+    name, flags = _cpu_model_and_flags()
+    if flags:
+        features = " ".join(f for f in _CPU_FEATURES if f in flags) or "no AVX2"
+    else:
+        features = "features unknown"
+    kernels = torch.backends.cpu.get_cpu_capability()
+    return (f"{name} CPU, {torch.get_num_threads()} threads, {features} "
+            f"(torch kernels {kernels}), torch {torch.__version__}")
 
 
 def synchronize(device: torch.device) -> None:

@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, str] = {
     "report": "dicc.cli.report",
     "bench": "dicc.cli.bench",
     "export": "dicc.cli.export",
+    "pack": "dicc.cli.pack",
     "robustness": "dicc.cli.robustness",
     "adapt": "dicc.cli.adapt",
 }

@@ -44,15 +44,14 @@ def parameter_rows(config: InfoConfig) -> list[ParamRow]:
     """One ``total`` row per model, then one row per direct submodule (its parts)."""
     # Here, not at the top: every subcommand's parser is built on each call, and only the one
     # that runs should pay for importing torch and its code.
-    from dicc.models.layers import count_parameters
-    from dicc.models.registry import build_model, list_models
+    from dicc.models import layers, registry
 
     rows = []
-    for name in config.models or list_models():
-        model = build_model(name, max_disp=config.max_disp)
+    for name in config.models or registry.list_models():
+        model = registry.build_model(name, max_disp=config.max_disp)
         parts = [("total", model), *model.named_children()]
         for part, module in parts:
-            count = count_parameters(module)
+            count = layers.count_parameters(module)
             rows.append(ParamRow(name, part, count, PAPER_PARAMS.get((name, part))))
     return rows
 

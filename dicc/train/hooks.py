@@ -224,6 +224,7 @@ class Checkpointer(Hook):
                 "rng": session.rng_state(),
                 "best": trainer.best,
                 "curve": trainer.curve,
+                "devices": trainer.devices,
                 "config": trainer.cfg.to_dict(),
                 "world": trainer.ctx.world,
                 "train_seconds": trainer.timer.seconds(),

@@ -29,7 +29,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from dicc.datasets.base import StereoDataset
 from dicc.datasets.sample import Sample
-from dicc.devices import autocast
+from dicc.devices import autocast, describe
 from dicc.errors import UsageError
 from dicc.evaluation import runner
 from dicc.evaluation.metrics import KEYS as METRIC_KEYS
@@ -204,8 +204,15 @@ class Trainer:
         self.best: dict[str, Any] = {}
         self.curve: list[dict[str, float]] = []  # one point per validation: the learning curve
         self.last_saved: int | None = None
+        # (first step, device and precision) of each machine the run has trained on.
+        self.devices: list[tuple[int, str]] = []
         if state is not None:
             self._restore(state)
+        here = f"{describe(ctx.device)}, {cfg.precision}"
+        if ctx.world > 1:
+            here += f", {ctx.world} processes"
+        if not self.devices or self.devices[-1][1] != here:
+            self.devices.append((self.step, here))
         self.net = model
         if ctx.distributed:
             ids = [ctx.device.index] if ctx.device.type == "cuda" else None
@@ -220,6 +227,9 @@ class Trainer:
         self.step = self.last_saved = int(state["step"])
         self.best = dict(state.get("best", {}))
         self.curve = list(state.get("curve", []))
+        # A run begun before the device was recorded: its first steps' machine is unknown.
+        recorded = state.get("devices", [(0, "not recorded")])
+        self.devices = [(int(start), str(text)) for start, text in recorded]
         self.timer.before = float(state.get("train_seconds", 0.0))
         if state.get("world", 1) != self.ctx.world and self.ctx.is_main:
             print(f"note: the run had {state.get('world', 1)} process(es), now {self.ctx.world}: "
@@ -314,7 +324,8 @@ class Trainer:
         """Write checkpoint ``out/name`` with the run's sidecar (see
         :mod:`dicc.train.provenance`); TrainingDiverged when the weights are not finite."""
         sidecar = provenance.sidecar(self.cfg, self.dataset_id, self.step, self.total,
-                                     self.timer.seconds(), self.metrics, self.curve)
+                                     self.timer.seconds(), self.metrics, self.curve,
+                                     self.devices)
         try:
             checkpoint.save_checkpoint(self.model, self.out / name, **sidecar)
         except ValueError as err:  # non-finite weights: keep the good checkpoint

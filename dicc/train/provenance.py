@@ -89,19 +89,32 @@ def command_line(cfg: TrainConfig) -> str:
     return shlex.join(words)
 
 
+def device_history(devices: list[tuple[int, str]], step: int) -> str:
+    """The ``device`` of a sidecar: the one device of `devices` (first step, description),
+    or, for a run resumed on other machines, each with the steps it ran up to `step`."""
+    if len(devices) == 1:
+        return devices[0][1]
+    ends = [start for start, _ in devices[1:]] + [step]
+    return "; ".join(f"steps {start}-{end}: {text}"
+                     for (start, text), end in zip(devices, ends, strict=True))
+
+
 def sidecar(cfg: TrainConfig, dataset: dict[str, Any], step: int, total: int,
             seconds: float, metrics: dict[str, float],
-            curve: list[dict[str, float]] | None = None) -> dict[str, Any]:
+            curve: list[dict[str, float]] | None = None,
+            devices: list[tuple[int, str]] | None = None) -> dict[str, Any]:
     """Keyword arguments of :func:`dicc.hub.checkpoint.save_checkpoint` for a checkpoint of
     this run at `step` of `total`, after `seconds` of training steps; `dataset` is the
     training data's fingerprint (:func:`dicc.train.data.fingerprint`), `curve` the
     validations so far (``val_curve``: step, train_minutes and the hooks' CURVE_METRICS of
-    each)."""
+    each), `devices` the machines it ran on (first step, :func:`dicc.devices.describe` and
+    precision), recorded as ``device``."""
     return {
         "config": portable_config(cfg),
         "dataset": {**dataset, "spec": portable_spec(dataset["spec"])},
         "step": step,
         "metrics": metrics,
         "extra": {"command": command_line(cfg), "total_steps": total,
-                  "train_minutes": round(seconds / 60, 3), "val_curve": list(curve or [])},
+                  "train_minutes": round(seconds / 60, 3), "val_curve": list(curve or []),
+                  **({"device": device_history(devices, step)} if devices else {})},
     }

@@ -61,6 +61,7 @@ def test_shipped_sidecar_says_how_long_it_trained(name):
     header, _ = _metadata(name)
     assert 0 < header["step"] <= header["total_steps"] == header["config"]["steps"]
     assert header["train_minutes"] > 0 and header["train_minutes_note"]
+    assert header["device"]  # minutes mean little without the machine they were counted on
 
 
 def test_readme_table_lists_every_shipped_checkpoint():

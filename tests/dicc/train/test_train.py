@@ -16,6 +16,7 @@ from dicc.train import loop as trainer
 from dicc.train.config import TrainConfig, for_resume, load
 from dicc.train.loop import TrainingDiverged, train
 from dicc.train.run_log import read_log
+from dicc.train.session import STATE_NAME
 
 
 @pytest.fixture
@@ -52,6 +53,8 @@ def test_loop_runs_logs_and_checkpoints(cfg, tmp_path):
     assert [p["step"] for p in info["val_curve"]] == [2, 4]
     assert [p["epe"] for p in info["val_curve"]] == pytest.approx([e["epe"] for e in vals])
     assert {"bad_1", "bad_3", "train_minutes"} <= set(info["val_curve"][0])
+    # ... and where it trained, read from this machine.
+    assert info["device"] == f"{devices.describe(torch.device('cpu'))}, fp32"
     assert any((run / "tensorboard").iterdir())
     # The weights moved: training did something.
     fresh = dicc.build_model("dicc", max_disp=12).state_dict()
@@ -80,6 +83,27 @@ def test_resume_matches_an_uninterrupted_run_bit_for_bit(cfg, tmp_path):
               for run in ("whole", "split")]
     assert [p["step"] for p in curves[1]] == [2, 4]
     assert [p["epe"] for p in curves[1]] == [p["epe"] for p in curves[0]]
+
+
+def test_a_run_resumed_on_another_machine_records_both(cfg, tmp_path, monkeypatch):
+    train(dataclasses.replace(cfg, stop_after=3))
+    first = checkpoint.read_sidecar(tmp_path / "run" / "last")["device"]
+    monkeypatch.setattr(trainer, "describe", lambda device: "Other CPU, 16 threads")
+    train(for_resume(tmp_path / "run"))
+    device = checkpoint.read_sidecar(tmp_path / "run" / "last")["device"]
+    assert device == f"steps 0-3: {first}; steps 3-4: Other CPU, 16 threads, fp32"
+
+
+def test_a_run_begun_before_devices_were_recorded_says_so(cfg, tmp_path, monkeypatch):
+    train(dataclasses.replace(cfg, stop_after=3))
+    state_file = tmp_path / "run" / STATE_NAME
+    state = checkpoint.load_state(state_file)
+    del state["devices"]  # as dicc 0.1 wrote it
+    checkpoint.save_state(state_file, state)
+    train(for_resume(tmp_path / "run"))
+    device = checkpoint.read_sidecar(tmp_path / "run" / "last")["device"]
+    here = f"{devices.describe(torch.device('cpu'))}, fp32"
+    assert device == f"steps 0-3: not recorded; steps 3-4: {here}"
 
 
 def test_fine_tune_starts_from_the_init_weights(cfg, tmp_path):
