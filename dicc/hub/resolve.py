@@ -57,6 +57,7 @@ PRETRAINED: dict[str, str] = {
     "baseline3d-photo": "dicc train --model baseline3d --data photo.h5 --out runs/baseline3d-photo",
     "dicc-mix": "dicc train --model dicc --data mix.h5 --out runs/dicc-mix",
     "dicc-rds-random": "dicc train --model dicc --data rds-random.h5 --out runs/dicc-rds-random",
+    "dicc-photo2": "dicc train --model dicc --data photo2.h5 --out runs/dicc-photo2",
 }
 CHECKPOINT_SUFFIXES = (".safetensors", ".json")
 

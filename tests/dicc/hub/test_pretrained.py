@@ -26,6 +26,8 @@ MEASURED = {
     ("baseline3d-photo", "photo"): {"epe": 1.616, "bad_3": 12.607},
     ("baseline3d-photo", "rds"): {"epe": 1.703, "bad_3": 8.837},
     ("baseline3d-rds", "rds"): {"epe": 0.875, "bad_3": 4.590},
+    ("dicc-photo2", "rds"): {"epe": 2.108, "bad_3": 14.602},
+    ("dicc-photo2", "photo"): {"epe": 1.960, "bad_3": 14.829},
     ("dicc-photo", "rds"): {"epe": 4.139, "bad_3": 39.272},
     ("dicc-photo", "photo"): {"epe": 1.921, "bad_3": 13.912},
     ("dicc-mix", "rds"): {"epe": 1.061, "bad_3": 5.808},
