@@ -21,12 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from dicc.devices import DTYPES
 from dicc.errors import UsageError
 from dicc.hub.checkpoint import checkpoint_files, load_checkpoint, read_sidecar, save_checkpoint
 
-DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": torch.float32}
 # Sidecar fields that save_checkpoint writes itself for the packed file.
 _OWN_FIELDS = ("format", "id", "model", "options", "dtype", "dicc_version", "torch_version",
                "created", "step", "metrics", "config", "dataset")
