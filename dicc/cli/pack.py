@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 
+from dicc.precisions import PRECISIONS
+
 
 def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     parser = subparsers.add_parser(
@@ -24,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("source", metavar="RUN", help="a run folder of dicc train (its last) or a checkpoint")
     add("--out", required=True, metavar="STEM",
         help="the packed checkpoint: STEM.safetensors and STEM.json")
-    add("--dtype", choices=("fp16", "bf16", "fp32"), default="fp16",
+    add("--dtype", choices=PRECISIONS, default="fp16",
         help="dtype of the packed weights (default fp16)")
     add("--data-command", default="", metavar="CMD",
         help="the command that made the training data (recorded as data_command)")
