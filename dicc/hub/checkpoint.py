@@ -193,6 +193,22 @@ def labelled_data(sidecar: dict[str, Any]) -> dict[str, Any] | None:
     return dataset if isinstance(dataset, dict) else None
 
 
+# Fields of a base checkpoint's sidecar that a checkpoint made from it repeats (origin).
+_ORIGIN_FIELDS = ("step", "total_steps", "train_minutes", "device", "data_command", "init_from")
+
+
+def origin(sidecar: dict[str, Any], spec: str) -> dict[str, Any]:
+    """What a checkpoint made from another one (``dicc train --init``, ``dicc adapt``) records
+    of it: `spec` (the name or portable path it was given by), its id, the command that made
+    it, the labelled data it learned from, its steps, minutes and machine, and, nested, what
+    it was made from in turn: a chain of runs stays reproducible from its last sidecar."""
+    record = {"spec": spec, "id": sidecar.get("id"),
+              "command": sidecar.get("trained_by") or sidecar.get("command"),
+              "dataset": labelled_data(sidecar)}
+    record.update((key, sidecar[key]) for key in _ORIGIN_FIELDS if key in sidecar)
+    return record
+
+
 def _short(value: Any, limit: int = 60) -> str:
     """``repr(value)`` cut to `limit` characters, so that a crafted value keeps one line."""
     text = repr(value)
@@ -372,6 +388,12 @@ def _dtype_name(tensor: torch.Tensor) -> str:
     return str(tensor.dtype).replace("torch.", "")
 
 
+def named_stem(source: str) -> Path:
+    """The stem of `source` as ``--init`` takes it: a shipped name, else a checkpoint path or
+    run folder (:func:`resolve`)."""
+    return pretrained_path(source) if source in available_pretrained() else resolve(source)
+
+
 def init_from(model: nn.Module, source: str, strict: bool = True) -> str:
     """Load the weights of `source` (checkpoint path, run folder or shipped name) into `model`.
 
@@ -380,7 +402,7 @@ def init_from(model: nn.Module, source: str, strict: bool = True) -> str:
     refused either way. Not strict: the tensors that fit are loaded and the rest keep their values.
     Returns a one-line note of what was loaded.
     """
-    stem = pretrained_path(source) if source in available_pretrained() else resolve(source)
+    stem = named_stem(source)
     info = read_sidecar(stem)
     state = read_weights(stem)
     problems = state_mismatch(model, state)

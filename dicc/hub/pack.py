@@ -9,10 +9,12 @@ of a ``dicc train`` run::
         --note "wall clock of the training steps, two sessions; nothing else on the machine"
 
 The packed sidecar keeps every field of the run's (config, data fingerprint, step, metrics,
-``total_steps``, ``train_minutes``, ``val_curve``, ``device``, an adaptation's record) and
-names the run's command ``trained_by``; it adds ``data_command`` (how the training data was
-made: the fingerprint identifies the data, this line remakes it), ``train_minutes_note``
-(what the clock was shared with) and ``packed_from`` (the source's id and dtype).
+``total_steps``, ``train_minutes``, ``val_curve``, ``device``, an adaptation's record, the
+``init_from`` record of a run started from other weights) and names the run's command
+``trained_by``; it adds ``data_command`` (how the training data was made: the fingerprint
+identifies the data, this line remakes it), ``train_minutes_note`` (what the clock was
+shared with) and ``packed_from`` (the source's id and dtype). For a run begun before runs
+kept ``init_from``, the record is read from its ``--init`` checkpoint.
 """
 
 from __future__ import annotations
@@ -23,7 +25,14 @@ from typing import Any
 
 from dicc.devices import DTYPES
 from dicc.errors import UsageError
-from dicc.hub.checkpoint import checkpoint_files, load_checkpoint, read_sidecar, save_checkpoint
+from dicc.hub.checkpoint import (
+    checkpoint_files,
+    load_checkpoint,
+    named_stem,
+    origin,
+    read_sidecar,
+    save_checkpoint,
+)
 
 # Sidecar fields that save_checkpoint writes itself for the packed file.
 _OWN_FIELDS = ("format", "id", "model", "options", "dtype", "dicc_version", "torch_version",
@@ -62,6 +71,18 @@ def _source_stem(source: str) -> Path:
     return path
 
 
+def _init_origin(init: str, source: Path) -> dict[str, Any]:
+    """The ``init_from`` record of a run from before runs kept it, read from its ``--init``
+    checkpoint: without it the packed sidecar would not say how its starting weights were
+    made."""
+    try:
+        return origin(read_sidecar(named_stem(init)), init)
+    except UsageError:
+        raise UsageError(f"{source} was initialised from {init}, which is not readable from "
+                         "here and which its sidecar does not describe: pack from the folder "
+                         "the run was trained in") from None
+
+
 def _provenance(info: dict[str, Any], config: PackConfig, source: Path) -> dict[str, Any]:
     """The packed sidecar's fields beyond those save_checkpoint writes (module docstring)."""
     extra = {k: v for k, v in info.items() if k not in _OWN_FIELDS}
@@ -76,6 +97,9 @@ def _provenance(info: dict[str, Any], config: PackConfig, source: Path) -> dict[
     if not device:
         raise UsageError(f"{source} does not record where it trained (a run from before dicc "
                          "recorded it): say so with --device, e.g. --device '2-core Xeon, fp32'")
+    init = (info.get("config") or {}).get("init")
+    if init and "init_from" not in extra:
+        extra["init_from"] = _init_origin(init, source)
     extra.update(trained_by=command, device=device,
                  packed_from={"id": info.get("id"), "dtype": info.get("dtype")})
     if config.data_command:

@@ -338,15 +338,14 @@ def save(loaded: LoadedModel, cfg: AdaptConfig, frames: StereoDataset,
          result: AdaptResult) -> None:
     """Write the adapted weights to ``result.out`` (and its ``.json`` sidecar, which says how
     they were made)."""
-    origin = loaded.checkpoint or {}
+    base = loaded.checkpoint or {}
     dataset = {**fingerprint(cfg.data or "pairs", frames), "spec": _frames_spec(cfg)}
     adaptation = {
         "mode": cfg.mode, "status": result.status, "steps": result.step,
         "photometric_before": result.before, "photometric_after": result.after,
         "scored_frames": result.scored_frames,
         # What a report says the adapted model was trained on.
-        "from": {"spec": portable_config(cfg)["model"], "id": origin.get("id"),
-                 "command": origin.get("command"), "dataset": checkpoint.labelled_data(origin)},
+        "from": checkpoint.origin(base, portable_config(cfg)["model"]),
     }
     try:
         checkpoint.save_checkpoint(

@@ -225,6 +225,7 @@ class Checkpointer(Hook):
                 "best": trainer.best,
                 "curve": trainer.curve,
                 "devices": trainer.devices,
+                "init_from": trainer.init_from,
                 "config": trainer.cfg.to_dict(),
                 "world": trainer.ctx.world,
                 "train_seconds": trainer.timer.seconds(),

@@ -206,8 +206,12 @@ class Trainer:
         self.last_saved: int | None = None
         # (first step, device and precision) of each machine the run has trained on.
         self.devices: list[tuple[int, str]] = []
+        # The --init checkpoint's own record, read once at the start and kept by resumes.
+        self.init_from: dict[str, Any] | None = None
         if state is not None:
             self._restore(state)
+        if cfg.init and self.init_from is None:
+            self.init_from = provenance.init_record(cfg.init)
         here = f"{describe(ctx.device)}, {cfg.precision}"
         if ctx.world > 1:
             here += f", {ctx.world} processes"
@@ -230,6 +234,7 @@ class Trainer:
         # A run begun before the device was recorded: its first steps' machine is unknown.
         recorded = state.get("devices", [(0, "not recorded")])
         self.devices = [(int(start), str(text)) for start, text in recorded]
+        self.init_from = state.get("init_from")
         self.timer.before = float(state.get("train_seconds", 0.0))
         if state.get("world", 1) != self.ctx.world and self.ctx.is_main:
             print(f"note: the run had {state.get('world', 1)} process(es), now {self.ctx.world}: "
@@ -325,7 +330,7 @@ class Trainer:
         :mod:`dicc.train.provenance`); TrainingDiverged when the weights are not finite."""
         sidecar = provenance.sidecar(self.cfg, self.dataset_id, self.step, self.total,
                                      self.timer.seconds(), self.metrics, self.curve,
-                                     self.devices)
+                                     self.devices, self.init_from)
         try:
             checkpoint.save_checkpoint(self.model, self.out / name, **sidecar)
         except ValueError as err:  # non-finite weights: keep the good checkpoint

@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from dicc.datasets import parse_dataset_spec
+from dicc.errors import UsageError
+from dicc.hub import checkpoint
 from dicc.train.config import SESSION_FIELDS, TrainConfig, parse_value
 
 # Config fields that hold a path or a dataset spec.
@@ -99,16 +101,30 @@ def device_history(devices: list[tuple[int, str]], step: int) -> str:
                      for (start, text), end in zip(devices, ends, strict=True))
 
 
+def init_record(source: str) -> dict[str, Any]:
+    """The ``init_from`` of a run started with ``--init source``: the record
+    :func:`dicc.hub.checkpoint.origin` makes of that checkpoint, or its spec alone where it
+    can no longer be read (a run begun before runs kept the record, resumed after its --init
+    checkpoint was removed)."""
+    spec = portable_path(source)
+    try:
+        return checkpoint.origin(checkpoint.read_sidecar(checkpoint.named_stem(source)), spec)
+    except UsageError:
+        return {"spec": spec, "id": None, "command": None, "dataset": None}
+
+
 def sidecar(cfg: TrainConfig, dataset: dict[str, Any], step: int, total: int,
             seconds: float, metrics: dict[str, float],
             curve: list[dict[str, float]] | None = None,
-            devices: list[tuple[int, str]] | None = None) -> dict[str, Any]:
+            devices: list[tuple[int, str]] | None = None,
+            init_from: dict[str, Any] | None = None) -> dict[str, Any]:
     """Keyword arguments of :func:`dicc.hub.checkpoint.save_checkpoint` for a checkpoint of
     this run at `step` of `total`, after `seconds` of training steps; `dataset` is the
     training data's fingerprint (:func:`dicc.train.data.fingerprint`), `curve` the
     validations so far (``val_curve``: step, train_minutes and the hooks' CURVE_METRICS of
     each), `devices` the machines it ran on (first step, :func:`dicc.devices.describe` and
-    precision), recorded as ``device``."""
+    precision), recorded as ``device``, `init_from` the :func:`init_record` of its
+    ``--init`` checkpoint."""
     return {
         "config": portable_config(cfg),
         "dataset": {**dataset, "spec": portable_spec(dataset["spec"])},
@@ -116,5 +132,6 @@ def sidecar(cfg: TrainConfig, dataset: dict[str, Any], step: int, total: int,
         "metrics": metrics,
         "extra": {"command": command_line(cfg), "total_steps": total,
                   "train_minutes": round(seconds / 60, 3), "val_curve": list(curve or []),
-                  **({"device": device_history(devices, step)} if devices else {})},
+                  **({"device": device_history(devices, step)} if devices else {}),
+                  **({"init_from": init_from} if init_from else {})},
     }

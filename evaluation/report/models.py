@@ -127,8 +127,9 @@ def training_budget(loaded: LoadedModel) -> str:
     """What training ``loaded``'s checkpoint records: steps, the step its weights come from
     when that is not the last, minutes of training steps and precision. A cross-domain table
     compares methods only where these agree, so the report prints them beside the scores.
-    For an adapted checkpoint: its adaptation's steps; for a user's network: "unknown";
-    without a checkpoint (SSD, SGBM): "none"."""
+    For a run started from other weights (``--init``), theirs after "from"; for an adapted
+    checkpoint: its adaptation's steps; for a user's network: "unknown"; without a checkpoint
+    (SSD, SGBM): "none"."""
     sidecar = loaded.checkpoint
     if loaded.source in USER_SOURCES:
         return "unknown"
@@ -146,8 +147,19 @@ def training_budget(loaded: LoadedModel) -> str:
     precision = (sidecar.get("config") or {}).get("precision")
     if precision and not adapted:
         parts.append(str(precision))
+    base = sidecar.get("init_from")
+    if isinstance(base, dict):  # the steps before these count in a comparison of budgets
+        parts.append(f"from {_base_budget(base)}")
     text = ", ".join(parts)
     return f"adapted without labels: {text}" if adapted else text
+
+
+def _base_budget(base: dict[str, Any]) -> str:
+    """The training of a checkpoint's ``--init`` weights, from its ``init_from`` record."""
+    steps, minutes = base.get("total_steps") or base.get("step"), base.get("train_minutes")
+    what = [f"{steps} steps" if isinstance(steps, int) else "steps not recorded",
+            f"{minutes:.1f} min" if isinstance(minutes, (int, float)) else "minutes not recorded"]
+    return f"{base.get('spec') or 'another checkpoint'} ({', '.join(what)})"
 
 
 def learning_curve(sidecar: dict[str, Any] | None, points: int = 3) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -111,3 +112,30 @@ def test_an_existing_out_is_kept_unless_forced(run, tmp_path):
 def test_packing_onto_the_source_is_refused(run):
     with pytest.raises(UsageError, match="is the source checkpoint"):
         pack(PackConfig(source=str(run / "last"), out=str(run / "last"), force=True))
+
+
+
+def _fine_tune(tmp_path, base: str) -> Path:
+    """A checkpoint as a run begun with ``--init base`` wrote it before runs kept the record
+    of their base (its config names the base; no ``init_from``)."""
+    stem = tmp_path / "tuned"
+    checkpoint.save_checkpoint(dicc.build_model("dicc-norefine", max_disp=12), stem,
+                               config={"init": base},
+                               extra={"command": "dicc train --model dicc-norefine", "device": "A"})
+    return stem
+
+
+def test_a_fine_tune_from_before_the_record_gets_its_base_record(run, tmp_path):
+    pack(PackConfig(source=str(_fine_tune(tmp_path, str(run / "last"))),
+                    out=str(tmp_path / "out")))
+    record, base = _header(tmp_path / "out")["init_from"], checkpoint.read_sidecar(run / "last")
+    assert record["spec"] == str(run / "last") and record["id"] == base["id"]
+    assert record["command"] == base["command"] and record["total_steps"] == 2
+    assert record["dataset"] == base["dataset"]
+
+
+def test_a_fine_tune_whose_base_is_gone_and_unrecorded_is_refused(tmp_path):
+    with pytest.raises(UsageError, match="initialised from .*gone.*not readable"):
+        pack(PackConfig(source=str(_fine_tune(tmp_path, str(tmp_path / "gone"))),
+                        out=str(tmp_path / "out")))
+    assert not (tmp_path / "out.safetensors").exists()

@@ -62,6 +62,10 @@ def test_shipped_sidecar_says_how_long_it_trained(name):
     assert 0 < header["step"] <= header["total_steps"] == header["config"]["steps"]
     assert header["train_minutes"] > 0 and header["train_minutes_note"]
     assert header["device"]  # minutes mean little without the machine they were counted on
+    if header["config"]["init"]:  # a fine-tune: how its starting weights were made, too
+        base = header["init_from"]
+        assert base["command"].startswith("dicc train ") and base["train_minutes"] > 0
+        assert {"bytes", "sha256_head", "params"} <= set(base["dataset"])
 
 
 def test_readme_table_lists_every_shipped_checkpoint():

@@ -209,11 +209,17 @@ def test_the_checkpoint_says_how_it_was_made_and_is_never_replaced(rds_file, tmp
 
 def test_the_sidecar_keeps_the_labelled_data_of_the_base_through_adaptations(rds_file, tmp_path):
     base, trained_on = tmp_path / "base", {"spec": "photo.h5", "name": "rds", "split": "train"}
-    save_checkpoint(build_model("regression", max_disp=12), base, dataset=trained_on)
+    # As a shipped checkpoint says how it was made (trained_by, minutes).
+    save_checkpoint(build_model("regression", max_disp=12), base, dataset=trained_on,
+                    extra={"trained_by": "dicc train --model regression", "train_minutes": 5.0})
     first = _config(rds_file, model=str(base), steps=1, limit=1, out=str(tmp_path / "first"))
     adapt(first)
     again = _config(rds_file, model=first.out, steps=1, limit=1, out=str(tmp_path / "again"))
     adapt(again)
+    made = read_sidecar(first.out)["adaptation"]["from"]
+    assert made["command"] == "dicc train --model regression" and made["train_minutes"] == 5.0
+    assert read_sidecar(again.out)["adaptation"]["from"]["command"] == read_sidecar(
+        first.out)["command"]
     for out in (first.out, again.out):
         info = read_sidecar(out)
         assert info["dataset"]["sha256_head"]  # the frames it adapted on (no labels)

@@ -119,6 +119,39 @@ def test_fine_tune_starts_from_the_init_weights(cfg, tmp_path):
     assert checkpoint.read_sidecar(tmp_path / "run" / "last")["config"]["init"].endswith("pre")
 
 
+def test_a_fine_tune_records_the_run_its_weights_came_from(cfg, tmp_path):
+    base = train(dataclasses.replace(cfg, out=str(tmp_path / "base"), steps=2, val_data="none"))
+    assert base.step == 2
+    made = checkpoint.read_sidecar(tmp_path / "base" / "last")
+    tuned = dataclasses.replace(cfg, init=str(tmp_path / "base"), steps=2, stop_after=1,
+                                val_data="none")
+    train(tuned)
+    record = checkpoint.read_sidecar(tmp_path / "run" / "last")["init_from"]
+    assert record["id"] == made["id"] and record["command"] == made["command"]
+    assert record["total_steps"] == 2 and record["train_minutes"] == made["train_minutes"]
+    assert record["dataset"] == made["dataset"] and record["device"] == made["device"]
+    assert "init_from" not in made  # a run from fresh weights has none
+    # Kept by a resume even when the base is gone: read once, at the start.
+    for path in (tmp_path / "base").iterdir():
+        if path.is_file():
+            path.unlink()
+    train(for_resume(tmp_path / "run"))
+    assert checkpoint.read_sidecar(tmp_path / "run" / "last")["init_from"] == record
+
+
+def test_a_resumed_fine_tune_from_before_the_record_reads_its_base(cfg, tmp_path):
+    checkpoint.save_checkpoint(dicc.build_model("dicc", max_disp=12), tmp_path / "pre",
+                               extra={"command": "dicc train --model dicc", "train_minutes": 3.0})
+    train(dataclasses.replace(cfg, init=str(tmp_path / "pre"), stop_after=1, val_data="none"))
+    state_file = tmp_path / "run" / STATE_NAME
+    state = checkpoint.load_state(state_file)
+    del state["init_from"]  # as runs wrote it before they kept the record
+    checkpoint.save_state(state_file, state)
+    train(for_resume(tmp_path / "run"))
+    record = checkpoint.read_sidecar(tmp_path / "run" / "last")["init_from"]
+    assert record["command"] == "dicc train --model dicc" and record["train_minutes"] == 3.0
+
+
 def test_init_from_another_architecture_is_refused(cfg, tmp_path, capsys):
     checkpoint.save_checkpoint(dicc.build_model("baseline3d", max_disp=12), tmp_path / "b3d")
     with pytest.raises(UsageError, match=r"\(baseline3d\) does not fit model dicc: .*matching\."):

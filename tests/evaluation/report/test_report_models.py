@@ -83,6 +83,17 @@ def test_the_training_budget_comes_from_the_sidecar():
     assert training_budget(_loaded(trained, source="factory")) == "unknown"
 
 
+def test_a_fine_tune_counts_the_training_of_its_base():
+    tuned = {"step": 3000, "total_steps": 3000, "train_minutes": 80.0,
+             "config": {"precision": "fp32"},
+             "init_from": {"spec": "runs/a/last", "total_steps": 3000, "train_minutes": 82.18}}
+    assert training_budget(_loaded(tuned)) == (
+        "3000 steps, 80.0 min, fp32, from runs/a/last (3000 steps, 82.2 min)")
+    tuned["init_from"] = {"spec": "x"}  # a base that could not be read when the run began
+    assert training_budget(_loaded(tuned)).endswith(
+        "from x (steps not recorded, minutes not recorded)")
+
+
 def test_the_zero_shot_comparison_takes_the_learned_models_not_trained_on_rds():
     photo, dots, user = _entry({"dataset": PHOTO}), _entry({"dataset": DOTS}), _entry(None)
     user.trained_on = "unknown"  # a user's network without --trained-on
