@@ -6,8 +6,9 @@ that says how it was made.
     dicc pack runs/old --out old --device "2-core Xeon, fp32"         # a run that predates it
 
 The packed sidecar keeps the run's config, data fingerprint, step, metrics, learning curve,
-minutes and device, names the training command ``trained_by``, and adds ``data_command``,
-``train_minutes_note`` (--note) and ``packed_from``. The shipped checkpoints are made so.
+minutes, device and, for a fine-tune, ``init_from``; names the training command
+``trained_by``, and adds ``data_command``, ``train_minutes_note`` (--note) and
+``packed_from``. The shipped checkpoints are made so.
 """
 
 from __future__ import annotations

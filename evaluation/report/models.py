@@ -138,12 +138,11 @@ def training_budget(loaded: LoadedModel) -> str:
     adapted = isinstance(sidecar.get("adaptation"), dict)
     step = sidecar.get("step")
     total = sidecar.get("total_steps") or step
-    parts = [f"{total} steps" if total is not None else "steps not recorded"]
+    steps, minutes = _steps_and_minutes(sidecar)
+    parts = [steps]
     if step is not None and step != total:  # a step means a total (total_steps or step)
         parts.append(f"weights of step {step}")
-    minutes = sidecar.get("train_minutes")
-    parts.append(f"{minutes:.1f} min" if isinstance(minutes, (int, float))
-                 else "minutes not recorded")
+    parts.append(minutes)
     precision = (sidecar.get("config") or {}).get("precision")
     if precision and not adapted:
         parts.append(str(precision))
@@ -154,12 +153,17 @@ def training_budget(loaded: LoadedModel) -> str:
     return f"adapted without labels: {text}" if adapted else text
 
 
+def _steps_and_minutes(record: dict[str, Any]) -> tuple[str, str]:
+    """("N steps", "M min") of a sidecar or an ``init_from`` record: its total steps (its step
+    where no total is recorded) and minutes of training steps, or what is not recorded."""
+    total, minutes = record.get("total_steps") or record.get("step"), record.get("train_minutes")
+    return (f"{total} steps" if total is not None else "steps not recorded",
+            f"{minutes:.1f} min" if isinstance(minutes, (int, float)) else "minutes not recorded")
+
+
 def _base_budget(base: dict[str, Any]) -> str:
     """The training of a checkpoint's ``--init`` weights, from its ``init_from`` record."""
-    steps, minutes = base.get("total_steps") or base.get("step"), base.get("train_minutes")
-    what = [f"{steps} steps" if isinstance(steps, int) else "steps not recorded",
-            f"{minutes:.1f} min" if isinstance(minutes, (int, float)) else "minutes not recorded"]
-    return f"{base.get('spec') or 'another checkpoint'} ({', '.join(what)})"
+    return f"{base.get('spec') or 'another checkpoint'} ({', '.join(_steps_and_minutes(base))})"
 
 
 def learning_curve(sidecar: dict[str, Any] | None, points: int = 3) -> str:
