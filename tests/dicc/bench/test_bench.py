@@ -121,8 +121,28 @@ def test_ratios_against_the_targets():
     assert found["vs_baseline3d_memory"]["met"]
     assert found["vs_plain_speed"]["value"] == pytest.approx(6.0)
     assert found["matching_efficiency"]["value"] == pytest.approx(0.6)
-    assert found["vs_sgbm_latency"]["value"] == pytest.approx(5.0)
-    assert found["vs_sgbm_latency"]["met"]  # lower is better
+    assert found["vs_sgbm3way_latency"]["value"] == pytest.approx(5.0)
+    assert found["vs_sgbm3way_latency"]["met"] is None  # beside, no goal
+    assert "vs_sgbm_latency" not in found  # no full-mode SGBM row
+
+
+def test_the_sgbm_ratio_takes_the_fastest_accurate_path_against_each_mode():
+    rows = [
+        _row("dicc", 300.0),
+        _row("dicc?engine=onnxruntime", 200.0),
+        _row("dicc?engine=openvino", 100.0, precision="int8", delta_epe=0.2),  # not accurate
+        _row("dicc?engine=onnxruntime", 150.0, precision="int8", delta_epe=0.04),
+        _row("sgbm?mode=sgbm", 20.0),
+        _row("sgbm", 8.0),
+    ]
+    found = {r["key"]: r for r in ratios({"rows": rows, "peaks": []})}
+    full, three = found["vs_sgbm_latency"], found["vs_sgbm3way_latency"]
+    assert full["value"] == pytest.approx(7.5) and full["met"]  # lower is better, goal 15
+    assert full["precision"] == "int8" and "sgbm?mode=sgbm" in full["rows"]
+    assert three["value"] == pytest.approx(150.0 / 8.0) and three["met"] is None
+    slow = [_row("dicc", 400.0), _row("sgbm?mode=sgbm", 20.0)]
+    assert not {r["key"]: r for r in ratios({"rows": slow, "peaks": []})}[
+        "vs_sgbm_latency"]["met"]
 
 
 def test_markdown_section_replaces_only_its_own_lines(tmp_path):
