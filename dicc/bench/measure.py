@@ -24,10 +24,11 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch.utils.flop_counter import FlopCounterMode, conv_flop_count
+from torch.utils.flop_counter import FlopCounterMode
 
 from dicc import devices
 from dicc.devices import DTYPES, synchronize
+from dicc.evaluation.scoring.flops import flop_counter
 from dicc.evaluation.scoring.metrics import NONFINITE, compute, nonfinite_warning
 from dicc.hub.checkpoint import read_weights, state_mismatch
 from dicc.hub.contract import StereoAdapter
@@ -109,18 +110,6 @@ def accuracy(call: Callable[[torch.Tensor, torch.Tensor], dict[str, torch.Tensor
             scores.append(compute(pred, disp, valid, max_disp))
     means = {key: float(np.mean([s[key] for s in scores])) for key in ("epe", "bad_3")}
     return {**means, NONFINITE: sum(s[NONFINITE] for s in scores)}
-
-
-def _mkldnn_conv_flop(x_shape, w_shape, *args, out_shape=None, **kwargs) -> int:
-    return conv_flop_count(x_shape, w_shape, out_shape)
-
-
-def flop_counter() -> FlopCounterMode:
-    """PyTorch's flop counter, also counting the fused oneDNN conv of dicc.models.fast_matching."""
-    mapping = {}
-    if hasattr(torch.ops.mkldnn, "_convolution_pointwise"):
-        mapping[torch.ops.mkldnn._convolution_pointwise] = _mkldnn_conv_flop
-    return FlopCounterMode(display=False, custom_mapping=mapping)
 
 
 def load_pair(path: str, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:

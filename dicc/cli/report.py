@@ -8,9 +8,11 @@ sweeps, pictures with cost curves, and parameters / runtime / memory. It trains 
     dicc report --rds rds.h5 --resume                     # the test split of rds.h5; continue
     dicc report --quick --shard 2/4 --out part2/          # part 2 of 4 (another machine)
     dicc report --merge part1/ part2/ part3/ part4/ --out report/
+    dicc report --models dicc-rds sgbm --rds heldout.h5 --robustness-json rob/robustness.json
 
 Writes OUT/report.html (pictures embedded, opens offline), OUT/report.md with
-OUT/report_files/*.png, OUT/report.json (every number) and OUT/results/*.json (one file per
+OUT/report_files/*.png, OUT/report.json (every number), OUT/verdict.md (the verdict's table
+alone, with the command that reproduces it) and OUT/results/*.json (one file per
 evaluation, reused by --resume). Generated RDS frames are cached in --cache. On a CPU that
 other jobs share, --threads 1 is often much faster than torch's default.
 
@@ -88,6 +90,19 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
         help="frames per attack cell, at half size (5; quick 1; 0: no attack section)")
     add("--cue-frames", type=int, metavar="N",
         help="cue-conflict frames of the monocular-reliance section (8; quick 3; 0: none)")
+    add("--verdict-frames", type=int, metavar="N",
+        help="random-dot frames of the verdict's matching-suite figures (8; quick 5; >= 5; "
+        "0: no verdict section)")
+    add("--invariance-examples", type=int, metavar="N",
+        help="hypothesis examples per property of the verdict's invariance run on each "
+        "model with an exposed matching cost (3; quick 0: none)")
+    add("--robustness-json", metavar="FILE",
+        help="a robustness.json of dicc robustness: the verdict's mCE and attack columns")
+    add("--gflops", action=argparse.BooleanOptionalAction, default=None,
+        help="count each model's FLOPs at 384x1280 for the verdict, one forward at that size "
+        "(default yes; quick no)")
+    add("--allow-untrained", action="store_true",
+        help="score registry models with fresh weights (e.g. an architecture before training)")
     add_shard_options(parser, "score only part K of N of the report's cells into "
                       "OUT/part.json", "folders or part.json files")
     add("--device", help="cpu, cuda, cuda:N or auto (default)")
@@ -116,6 +131,9 @@ def run(args: argparse.Namespace) -> int:
         severities=tuple(args.severities) if args.severities else None,
         corruption_frames=args.corruption_frames, eps=tuple(args.eps) if args.eps else None,
         pgd_steps=args.pgd_steps, attack_frames=args.attack_frames, cue_frames=args.cue_frames,
+        verdict_frames=args.verdict_frames, invariance_examples=args.invariance_examples,
+        robustness=args.robustness_json, allow_untrained=args.allow_untrained or None,
+        gflops=args.gflops,
         model_timeout=args.model_timeout, shard=args.shard, merge=tuple(args.merge or ()),
     )
     result = run_report(config)

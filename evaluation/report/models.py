@@ -97,7 +97,7 @@ class Entry:
         if own.source in ("checkpoint", "pretrained") and not own.has_entropy:
             return own, f"kept its trained range of {own.max_disp} px"
         try:
-            return resolve_model(self.spec, max_disp, own.device), ""
+            return resolve_model(self.spec, max_disp, own.device, allow_untrained=True), ""
         except UsageError as err:
             return own, f"kept its range of {own.max_disp} px ({err})"
 
@@ -128,11 +128,13 @@ def parse_trained_on(texts: dict[str, str]) -> dict[str, tuple[str, str]]:
 
 
 def build_entries(specs: list[str], device: torch.device, labels: dict[str, str] | None = None,
-                  trained: dict[str, tuple[str, str]] | None = None) -> list[Entry]:
+                  trained: dict[str, tuple[str, str]] | None = None,
+                  allow_untrained: bool = False) -> list[Entry]:
     """Resolve ``specs`` (duplicates dropped). UsageError for a name or path that is not a
     model; a known but unshipped name becomes an unavailable entry, and so does a model whose
     code fails to load (its ``failure``). ``labels`` (spec -> text) name a model's row,
-    ``trained`` (spec -> (key, note), :func:`parse_trained_on`) what it was trained on."""
+    ``trained`` (spec -> (key, note), :func:`parse_trained_on`) what it was trained on;
+    ``allow_untrained``: a registry model with learnable weights is built fresh."""
     labels, trained = labels or {}, trained or {}
     shipped = set(available_pretrained())
     entries = []
@@ -146,7 +148,7 @@ def build_entries(specs: list[str], device: torch.device, labels: dict[str, str]
             continue
         key, note = trained.get(spec, (None, ""))
         try:
-            loaded = resolve_model(spec, None, device)
+            loaded = resolve_model(spec, None, device, allow_untrained)
         except ModelError as err:
             entries.append(Entry(spec, missing=f"its code failed: {err}", trained_on=key or
                                  "unknown", label=labels.get(spec, ""), trained_note=note,

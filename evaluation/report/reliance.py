@@ -70,7 +70,9 @@ def _reliance(plan: Plan, scorer: Scorer, entry: Entry, domain: Domain) -> dict[
         return {**head, "status": "failed", "failed": str(err)}
 
 
-def _index(row: dict[str, Any]) -> Interval:
+def index_of(row: dict[str, Any]) -> Interval:
+    """The monocular-reliance index with its interval in a stored reliance row; none
+    without one."""
     value = row.get("intervals", {}).get("all", {}).get(cue.METRIC)
     return Interval(**value) if value else NO_VALUE
 
@@ -96,7 +98,7 @@ def render(plan: Plan, scorer: Scorer) -> Section:
         row = _reliance(plan, scorer, entry, domain)
         scorer.scores[(entry.spec, KEY)] = row
         rds = scorer.scores.get((entry.spec, plan.reference.key))
-        index = _index(row)
+        index = index_of(row)
         why = row.get("failed") or row.get("reason")
         rows.append([entry.shown, index.text() if why is None else f"{row['status']}: {why}",
                      cell(rds, RDS_METRIC, digits=1)])

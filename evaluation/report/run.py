@@ -43,6 +43,7 @@ from dicc.evaluation.report import reliance as report_reliance
 from dicc.evaluation.report import render as report_render
 from dicc.evaluation.report import sections as report_sections
 from dicc.evaluation.report import targets as report_targets
+from dicc.evaluation.report import verdict as report_verdict
 from dicc.evaluation.report.cells import first_frames
 from dicc.evaluation.report.domains import (
     MAX_SWEEP_POINTS,
@@ -74,7 +75,8 @@ from dicc.evaluation.robustness.corruptions import FAMILIES, check_corruption
 from dicc.evaluation.scoring.overlap import record_frames, shared_frames_warning
 from dicc.evaluation.scoring.runner import environment, evaluate
 from dicc.evaluation.scoring.shards import config_from_json, parse_shard
-from dicc.files import output_lock, refuse_onto_inputs, write_json
+from dicc.evaluation.suites.suite_frames import MIN_FRAMES
+from dicc.files import atomic_write, output_lock, refuse_onto_inputs, write_json
 from dicc.hub.checkpoint import model_files
 from dicc.models.stereo import round_max_disp
 from rdsgen import RDSParams
@@ -114,7 +116,11 @@ class ReportConfig:
     the test statistics at half size (0: no attacks): a gradient step costs about three
     forward passes. ``attack_methods`` and ``corruption_views`` say which attacks and views
     (the quick report: one of each kind). ``cue_frames``: cue-conflict frames of the
-    monocular-reliance section (0: none).
+    monocular-reliance section (0: none). ``verdict_frames``: the matching suite's frames of
+    the verdict section (0: no verdict section), ``invariance_examples`` per property of its
+    invariance run (0: none), ``robustness``: a ``dicc robustness`` JSON whose mCE and
+    attacks it reads, ``gflops``: whether it counts each model's FLOPs at 384x1280 (a
+    forward at that size). ``allow_untrained``: registry models with fresh weights are scored.
     """
 
     out: str = "report"
@@ -148,6 +154,11 @@ class ReportConfig:
     attack_methods: tuple[str, ...] = ATTACK_METHODS
     corruption_views: tuple[str, ...] = CORRUPTION_VIEWS
     cue_frames: int = 8  # cue-conflict frames of the monocular-reliance section (0: none)
+    verdict_frames: int = 8  # the verdict's matching-suite frames (0: no verdict section)
+    invariance_examples: int = 3  # hypothesis examples per cost-layer property (0: none)
+    robustness: str | None = None  # a dicc robustness JSON for the verdict's mCE and attacks
+    gflops: bool = True
+    allow_untrained: bool = False
     model_timeout: float | None = None  # seconds a model call may take (None: no bound)
     shard: str | None = None  # K/N: score part K of N of the cells into OUT/part.json
     merge: tuple[str, ...] = ()  # parts (folders or part.json files) to render as one report
@@ -175,7 +186,8 @@ class ReportConfig:
             raise UsageError(f"--seed must be >= 0, got {self.seed}")
         if self.threads < 0:
             raise UsageError(f"--threads must be >= 0 (0: torch's default), got {self.threads}")
-        for name in ("corruption_frames", "attack_frames", "pgd_steps", "cue_frames"):
+        for name in ("corruption_frames", "attack_frames", "pgd_steps", "cue_frames",
+                     "verdict_frames", "invariance_examples"):
             if getattr(self, name) < 0:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 0 (0: no such section), "
                                  f"got {getattr(self, name)}")
@@ -191,6 +203,10 @@ class ReportConfig:
         if self.attack_frames and not self.pgd_steps:
             raise UsageError("--pgd-steps must be at least 1 when attacks run "
                              "(--attack-frames 0 leaves them out)")
+        if 0 < self.verdict_frames < MIN_FRAMES:
+            raise UsageError(f"--verdict-frames {self.verdict_frames}: at least {MIN_FRAMES} "
+                             "frames are needed for an interval over frames (0: no verdict)")
+        report_verdict.read_robustness(self.robustness)
         checked_timeout(self.model_timeout)
         if self.shard is not None:
             parse_shard(self.shard)
@@ -220,7 +236,11 @@ QUICK = ReportConfig(quick=True, frames=2, domain_frames=1, sweep_frames=1, swee
                      attack_frames=1, attack_views=("both",), cue_frames=3,
                      # The new attacks and views at a quick report's cost: one of each kind.
                      attack_methods=("fgsm", "pgd", "stereo"),
-                     corruption_views=("both", "consistent"))
+                     corruption_views=("both", "consistent"),
+                     # The verdict's matching figures at the least frames of an interval; its
+                     # invariance run (a pytest process per model) and its FLOPs (a forward
+                     # at 384x1280 per model) only when asked for.
+                     verdict_frames=MIN_FRAMES, invariance_examples=0, gflops=False)
 
 
 def default_cache() -> Path:
@@ -618,6 +638,7 @@ SECTIONS: tuple[ReportSection, ...] = (
     ReportSection("pictures", no_measures, report_sections.pictures),
     ReportSection("resources", no_measures,
                   lambda plan, scorer: report_sections.resources(plan, scorer.scores)),
+    report_verdict.SECTION,  # after 4c and the cells it reads
 )
 
 
@@ -675,11 +696,12 @@ def _run(config: ReportConfig, log: Callable[[str], None],
         [*(("--models", path) for spec in specs for path in model_files(spec)),
          *(("--data", path) for spec in config.data for path in data_paths(spec)),
          # --rds names a file; a folder there is refused by reading it, with its own words.
-         ("--rds", config.rds if config.rds and os.path.isfile(config.rds) else None)],
+         ("--rds", config.rds if config.rds and os.path.isfile(config.rds) else None),
+         ("--robustness-json", config.robustness)],
         folders=[("--out", Path(config.out).expanduser())])
     trained_on = parse_trained_on(spec_texts(config.trained_on, "--trained-on", specs))
     entries = build_entries(specs, device, spec_texts(config.labels, "--model-label", specs),
-                            trained_on)
+                            trained_on, config.allow_untrained)
     plan = make_plan(config, entries)
     if merge is not None:
         report_parts.check_same_models(merge[0], report_parts.settings(config, entries))
@@ -729,6 +751,9 @@ def _run(config: ReportConfig, log: Callable[[str], None],
         report_sections.preamble(plan, env, seconds, timings, scorer.reused), sections,
     )
     paths = report_render.write(document, out)
+    if config.verdict_frames:  # the verdict's table alone, for docs/results.md
+        paths["verdict"] = atomic_write(out / report_verdict.FILE, lambda file: file.write(
+            report_verdict.markdown(plan, scorer.scores).encode()))
     paths["json"] = write_json(out / "report.json", {
         "format": "dicc-report/1", **env, "seconds": seconds, "timings_s": timings,
         "config": dataclasses.asdict(config), "reference": plan.reference_source,

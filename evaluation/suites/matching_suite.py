@@ -30,8 +30,14 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from dicc.evaluation.scoring import metrics, statistics
+from dicc.evaluation.scoring import statistics
 from dicc.evaluation.scoring.reliance import reliance_index
+from dicc.evaluation.suites.matching_figures import (
+    bad3,
+    by_condition,
+    condition_pairs,
+    mean_change,
+)
 from dicc.evaluation.suites.model_process import predict
 from dicc.evaluation.suites.pytest_plugin import StereoCase, conclude, not_tested
 from dicc.evaluation.suites.suite_frames import (
@@ -51,8 +57,6 @@ RELIANCE_BOUND = 0.5
 # A rescaled or negated output is named as the likely cause when undoing it would pass.
 SCALE_TOLERANCE = 0.15
 
-CONDITIONS = ("paired", "anticorrelated", "uncorrelated")
-
 
 @dataclass(frozen=True)
 class Outputs:
@@ -61,12 +65,6 @@ class Outputs:
 
     disps: dict[str, list[np.ndarray]]
     untestable: str | None = None
-
-
-def _right(frame: Frame, condition: str) -> np.ndarray:
-    if condition == "anticorrelated":
-        return 255 - frame.right
-    return frame.unrelated if condition == "uncorrelated" else frame.right
 
 
 @pytest.fixture(scope="session")
@@ -81,20 +79,9 @@ def outputs(matching_case: StereoCase, frames: list[Frame], frame_options: Frame
     why = matching_case.untestable_on(frame_options)
     if why:
         return Outputs({}, why)
-    pairs = [(f.left, _right(f, c)) for c in CONDITIONS for f in frames]
-    disps = matching_case.call(predict, pairs, what="predicting the matching suite's frames")
-    n = len(frames)
-    return Outputs({c: disps[i * n:(i + 1) * n] for i, c in enumerate(CONDITIONS)})
-
-
-def bad3(disps: list[np.ndarray], frames: list[Frame]) -> tuple[statistics.Interval, int]:
-    """Pooled bad-3 (percent) of ``disps`` over the scored pixels of ``frames``, with its
-    interval over frames, and the number of scored pixels with a NaN or infinite output."""
-    # The project's one scoring rule (metrics: scored pixels, a non-finite prediction wrong).
-    scores = [metrics.compute(d, f.disp, f.scored) for d, f in zip(disps, frames, strict=True)]
-    pixels = [int(metrics.scored_mask(f.disp, f.scored).sum()) for f in frames]
-    interval = statistics.pooled_interval([s["bad_3"] for s in scores], pixels)
-    return interval, sum(s[metrics.NONFINITE] for s in scores)
+    disps = matching_case.call(predict, condition_pairs(frames),
+                               what="predicting the matching suite's frames")
+    return Outputs(by_condition(disps, len(frames)))
 
 
 def likely_cause(disps: list[np.ndarray], frames: list[Frame]) -> str:
@@ -171,16 +158,6 @@ def test_an_anticorrelated_right_view_makes_accuracy_collapse(request, matching_
 def test_an_unrelated_right_view_makes_accuracy_collapse(request, matching_case, outputs,
                                                          frames, frame_options):
     _collapse(request, matching_case, outputs, frames, frame_options, "uncorrelated")
-
-
-def mean_change(a: list[np.ndarray], b: list[np.ndarray]) -> statistics.Interval:
-    """Mean over frames of each frame's mean |a - b| (px, over pixels where both are finite;
-    a frame with none counts as NaN and is dropped), with its interval."""
-    per_frame = []
-    for x, y in zip(a, b, strict=True):
-        both = np.isfinite(x) & np.isfinite(y)
-        per_frame.append(float(np.abs(x - y)[both].mean()) if both.any() else np.nan)
-    return statistics.mean_interval(per_frame)
 
 
 @pytest.mark.matching

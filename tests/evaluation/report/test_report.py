@@ -37,7 +37,7 @@ from rdsgen.generate import write_dataset
 SECTIONS = ("1. Random-dot stereograms", "2. Cross-domain", "3. Robustness sweeps",
             "4a. Common corruptions", "4b. Gradient attacks", "4c. Monocular reliance",
             "5. Pictures",
-            "6. Parameters, runtime (warm) and memory")
+            "6. Parameters, runtime (warm) and memory", "7. The verdict: which networks match")
 TINY = RDSParams(height=64, width=96, max_disp=12.0, min_disp=2.0, max_objects=2)
 DATA_URI = re.compile(r"data:image/png;base64,[A-Za-z0-9+/=]+")
 # The tables' CSV and LaTeX files, carried by the page as download links.
