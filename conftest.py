@@ -1,9 +1,15 @@
-"""Shared by every test: torch threads per pytest-xdist worker. (At the root, not in tests/:
-a conftest there would put tests/ on sys.path, where tests/rdsgen would hide the package.)"""
+"""Shared by every test: torch threads per pytest-xdist worker, and the torch engine as the
+default of the plain calls. (At the root, not in tests/: a conftest there would put tests/ on
+sys.path, where tests/rdsgen would hide the package.)"""
 
 from __future__ import annotations
 
 import os
+
+# The plain calls (load_pretrained(..., precision=...), dicc eval/predict without --engine)
+# would otherwise export and build a graph engine (about a minute) in every test that makes
+# one; the tests of engine auto set DICC_ENGINE themselves.
+os.environ.setdefault("DICC_ENGINE", "torch")
 
 # `make test` runs the suite in parallel worker processes (pytest-xdist, -n auto). Each would
 # otherwise start one torch thread per core, workers x cores threads fighting for the cores.

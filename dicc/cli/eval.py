@@ -98,16 +98,32 @@ def add_model_timeout(parser: argparse.ArgumentParser) -> None:
 
 
 def add_engine_options(parser: argparse.ArgumentParser) -> None:
-    """``--engine`` and ``--precision`` (dicc.hub.engines), for eval and predict."""
+    """``--engine`` and ``--precision`` (dicc.hub.engines), for eval and predict: read them
+    with :func:`engine_options`."""
     parser.add_argument(
         "--engine", metavar="ENGINE",
-        help="run the model by torch (inference mode, autocast, the fastest measured path), "
-        "compile (torch.compile), onnxruntime or openvino (the engines extra); default: the "
-        "model as loaded")
+        help="run the model by auto (default, or $DICC_ENGINE: the engine measured fastest "
+        "and as accurate for this model, built once and cached, else torch; it says so on "
+        "stderr), torch (inference mode, autocast), compile (torch.compile), onnxruntime or "
+        "openvino (the engines extra); without --engine and --precision, a model auto runs "
+        "by torch runs as loaded")
     parser.add_argument(
         "--precision", metavar="P",
         help="the engine's precision: fp32 (default), bf16 (torch, compile, openvino), "
         "int8 (onnxruntime, openvino: post-training quantization), fp16 (CUDA)")
+
+
+def engine_options(args: argparse.Namespace) -> tuple[str | None, str | None]:
+    """(engine, precision) for dicc.hub.resolve.resolve_model from ``--engine`` and
+    ``--precision``: a missing ``--engine`` is ``$DICC_ENGINE``'s (default ``auto``); with
+    neither flag, ``auto`` means its graph engine or the model as loaded, and
+    ``DICC_ENGINE=torch`` the model as loaded."""
+    from dicc.hub.engines import default_engine  # imports torch: only the command that runs
+
+    engine = args.engine or default_engine()
+    if args.engine is None and args.precision is None and engine == "torch":
+        return None, None
+    return engine, args.precision
 
 
 def run(args: argparse.Namespace) -> int:
@@ -124,12 +140,13 @@ def run(args: argparse.Namespace) -> int:
         if missing:
             raise UsageError(f"{' and '.join(missing)} required: name the model and the data "
                              "to score (or --merge the parts of a sharded run)")
+        engine, precision = engine_options(args)
         result = run_eval(EvalConfig(
             model=args.model, data=args.data, split=args.split, max_disp=args.max_disp,
             out=args.out, limit=args.limit, device=args.device, warmup=args.warmup,
             kitti_submission=args.kitti_submission, figures=args.figures,
-            allow_untrained=args.allow_untrained, engine=args.engine,
-            precision=args.precision, model_timeout=args.model_timeout, shard=args.shard,
+            allow_untrained=args.allow_untrained, engine=engine,
+            precision=precision, model_timeout=args.model_timeout, shard=args.shard,
         ), progress=True)
     print(f"{result.model['spec']} on {result.dataset['spec']} ({result.dataset['split']}, "
           f"{result.dataset['evaluated']} of {result.dataset['frames']} frames)")

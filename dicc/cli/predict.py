@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from dicc.cli.eval import MODEL_HELP, add_engine_options
+from dicc.cli.eval import MODEL_HELP, add_engine_options, engine_options
 
 
 def register(subparsers: argparse._SubParsersAction, name: str) -> None:
@@ -62,13 +62,14 @@ def run(args: argparse.Namespace) -> int:
     # that runs should pay for importing torch and its code.
     from dicc.evaluation.scoring.predict import DEFAULT_MODEL, PredictConfig, predict
 
+    engine, precision = engine_options(args)
     config = PredictConfig(
         inputs=tuple(args.inputs), data=args.data, split=args.split,
         model=DEFAULT_MODEL if args.model is None else args.model,  # '' is refused, not the default
         max_disp=args.max_disp, out=args.out, pfm=args.pfm, npy=args.npy,
         entropy=args.entropy, out_dir=args.out_dir, limit=args.limit, device=args.device,
-        check=args.check, allow_untrained=args.allow_untrained, engine=args.engine,
-        precision=args.precision,
+        check=args.check, allow_untrained=args.allow_untrained, engine=engine,
+        precision=precision,
     )
     for result in predict(config):
         for warning in result.warnings:

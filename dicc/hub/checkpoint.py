@@ -39,7 +39,7 @@ from dicc import __version__
 from dicc.errors import UsageError
 from dicc.files import atomic_write, jsonable, write_json
 from dicc.hub.contract import checked_max_disp
-from dicc.hub.engines import compile_engine
+from dicc.hub.engines import check_engine, compile_engine, default_engine
 from dicc.hub.sources import build_from_factory, is_factory_spec, parse_factory_spec
 from dicc.models.registry import build_model, model_config, model_options, spec_of
 
@@ -487,22 +487,27 @@ def model_files(spec: Any) -> list[Path]:
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
-                    precision: str | None = None, max_disp: int | None = None) -> nn.Module:
+                    precision: str | None = None, max_disp: int | None = None,
+                    engine: str | None = None) -> nn.Module:
     """Rebuild the model of checkpoint `path` from its metadata alone and load its weights.
 
     `path` is a checkpoint stem, its ``.safetensors`` or ``.json``, or a run folder. The model
     is returned in eval mode on `device`, with the metadata as ``model.checkpoint_info``.
     `precision` None: the model itself, trainable, as it was saved. A precision (``fp32``,
-    ``bf16``, ``fp16`` on CUDA): the inference model of dicc.hub.engines (``torch`` engine),
-    whose plain ``model(left, right)`` runs the fastest measured path (inference mode, that
-    precision's autocast, chunked matching, folded batch norm, channels_last, split first
-    layer) and returns the same output dict in float32; ``model.precision`` says which.
+    ``bf16``, ``int8``, ``fp16`` on CUDA): the inference model of dicc.hub.engines run by
+    `engine` (default ``$DICC_ENGINE``, else ``auto``: the fastest measured engine of that
+    precision for this model, :func:`dicc.hub.engines.choose_engine`, saying so on stderr;
+    ``engine="torch"``: inference mode, that precision's autocast, chunked matching, the fast
+    Matching Net), whose plain ``model(left, right)`` returns the same output dict in
+    float32; ``model.engine`` and ``model.precision`` say which.
     `max_disp`: the range in pixels to build the model for (a registry model's ``max_disp``
     option, a user's network's factory ``max_disp``; default the one it was saved at), where
     its weights fit: the model is built once, for that range.
     """
-    if precision is not None:
-        return compile_engine(load_checkpoint(path, device, max_disp=max_disp), "torch",
+    if precision is not None or engine is not None:
+        engine, precision = engine or default_engine(), precision or "fp32"
+        check_engine(engine, precision)  # before the model is built
+        return compile_engine(load_checkpoint(path, device, max_disp=max_disp), engine,
                               precision)
     info = read_sidecar(path)
     weights, _ = checkpoint_files(resolve(path))
@@ -590,10 +595,11 @@ def pretrained_path(name: str) -> Path:
 
 
 def load_pretrained(name: str, device: str | torch.device = "cpu",
-                    precision: str | None = None) -> nn.Module:
+                    precision: str | None = None, engine: str | None = None) -> nn.Module:
     """A checkpoint shipped with the package, by name (``dicc-rds``, ``regression-photo``...);
-    `precision` as in :func:`load_checkpoint` (``precision="bf16"``: the fastest CPU path)."""
-    return load_checkpoint(pretrained_path(name), device, precision)
+    `precision` and `engine` as in :func:`load_checkpoint` (``precision="fp32"``: the fastest
+    measured path of that precision)."""
+    return load_checkpoint(pretrained_path(name), device, precision, engine=engine)
 
 
 # ---------------------------------------------------------------------------- fine-tuning

@@ -5,13 +5,14 @@ each behind the model's own call, ``engine(left, right) -> dict``.
 'dicc?engine=...'``, ``dicc.load_pretrained(name, precision=...)``):
 
 - ``torch`` (fp32, bf16, fp16 on CUDA): the model in eval mode under ``torch.inference_mode``
-  and the precision's autocast, with chunked matching and the ``fast`` Matching Net
-  (dicc.models.matching): what a user's plain ``model(left, right)`` runs.
+  and the precision's autocast, with chunked matching and the ``fast`` Matching Net.
 - ``compile``: the same through ``torch.compile`` (inductor); each new input size compiles.
 - ``onnxruntime`` (fp32, int8) and ``openvino`` (fp32, bf16, int8): the model exported to ONNX
-  (:func:`export_graph`, the graph of ``dicc export``) and run on the CPU, int8 by
-  post-training quantization calibrated on a few random-dot stereograms. Needs the
-  ``engines`` extra: ``pip install 'dicc-stereo[engines]'``.
+  (:func:`export_graph`) and run on the CPU, int8 by post-training quantization calibrated on
+  a few random-dot stereograms; built once per weights and versions and kept in the engine
+  cache (:mod:`dicc.hub.engine_cache`). Needs ``pip install 'dicc-stereo[engines]'``.
+- ``auto`` (the default of the plain calls, ``$DICC_ENGINE`` overrides it): the engine
+  :func:`choose_engine` picks from :data:`FASTEST`, saying so on stderr, torch otherwise.
 
 Every engine returns the model's output (same keys, float32 tensors on the input's device),
 declares ``differentiable = False`` and answers the model's attributes (``config``,
@@ -24,10 +25,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import importlib.util
+import os
+import sys
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -38,7 +42,9 @@ from torch import Tensor, nn
 
 from dicc.devices import autocast
 from dicc.errors import UsageError
+from dicc.hub import engine_cache
 from dicc.hub.contract import StereoAdapter
+from dicc.models.registry import architecture_of
 from dicc.models.stereo import StereoModel
 from rdsgen import RDSParams, generate_frame
 
@@ -48,10 +54,30 @@ ENGINES: dict[str, tuple[str, ...]] = {
     "compile": ("fp32", "bf16", "fp16"),
     "onnxruntime": ("fp32", "int8"),
     "openvino": ("fp32", "bf16", "int8"),
+    "auto": ("fp32", "bf16", "fp16", "int8"),  # what choose_engine picks
 }
 INSTALL = "pip install 'dicc-stereo[engines]'"
 DEFAULT_OPSET = 18  # the dynamo exporter's native opset; onnxruntime >= 1.14 runs it
 CALIBRATION_FRAMES = 4
+CALIBRATION_SEED = 1  # not the bench's measured pair, which is seed 0
+
+# What engine ``auto`` runs in each precision, and for which registry architectures
+# (:func:`dicc.models.registry.architecture_of`): the engine measured faster than the torch
+# engine and within 0.05 px EPE of it on that architecture (docs/benchmarks.md, "Engines and
+# the user-facing call"). Every other case runs torch.
+FASTEST: dict[str, tuple[str, frozenset[str]]] = {
+    "fp32": ("onnxruntime", frozenset({"dicc", "dicc-lite", "dicc-unet"})),
+    "int8": ("openvino", frozenset({"dicc", "dicc-lite", "dicc-unet"})),
+}
+# Auto runs torch, not its graph engine, for inputs of more than this many pixel-disparities
+# (H x W x the model's max_disp): ONNX Runtime's forward does not stay within the memory that
+# torch's chunked matching bounds. Measured (peak RSS of one forward in a fresh process,
+# dicc-rds-random, fp32, 2 threads): at 1000x1500 / D 402 (6.0e8) the forward added 3.5 GiB
+# to the process against torch's 1.1 GiB; at this bound it adds about what torch's does at
+# Middlebury size, and 384x1280 / D 192 (9.4e7) stays on the graph engine.
+GRAPH_MAX_VOLUME = 2 * 10**8
+ENGINE_VARIABLE = "DICC_ENGINE"  # the default engine of the plain calls (default auto)
+OPT_OUT = "--engine torch or engine='torch'"
 
 
 def check_engine(engine: str, precision: str) -> None:
@@ -66,6 +92,17 @@ def check_engine(engine: str, precision: str) -> None:
         if importlib.util.find_spec(package) is None:
             raise UsageError(f"engine {engine} needs the Python package {package}, which is "
                              f"not installed: {INSTALL}")
+
+
+def default_engine() -> str:
+    """The engine of the calls that name none (``load_pretrained(name, precision=...)``,
+    ``dicc eval/predict`` without ``--engine``): ``$DICC_ENGINE``, default ``auto``; a
+    one-line UsageError for a value that is no engine."""
+    value = os.environ.get(ENGINE_VARIABLE, "").strip() or "auto"
+    if value not in ENGINES:
+        raise UsageError(f"{ENGINE_VARIABLE}={value!r} is not an engine: set it to one of "
+                         f"{', '.join(ENGINES)}, or unset it")
+    return value
 
 
 def _packages(engine: str, precision: str) -> tuple[str, ...]:
@@ -134,6 +171,78 @@ def fastest_options(model: nn.Module) -> nn.Module:
     return model.eval()
 
 
+def architecture(model: nn.Module) -> str | None:
+    """The registry architecture of a project model (``dicc-lite``, ``dicc-unet``, ...), from
+    its config; None for any other network."""
+    config = getattr(model, "config", None)
+    if not isinstance(model, StereoModel) or not dataclasses.is_dataclass(config):
+        return None
+    options = dataclasses.asdict(config)
+    try:
+        return architecture_of(options.pop("name"), options)
+    except UsageError:
+        return None  # a config of a name the registry does not know
+
+
+def choose_engine(model: nn.Module, precision: str = "fp32",
+                  device: torch.device | str | None = None) -> tuple[str, str, str]:
+    """What engine ``auto`` runs `model` by in `precision` on `device` (default: where its
+    weights are): (engine, precision, why). The engine of :data:`FASTEST` for a project model
+    with a checkpoint's weights, on the CPU, of an architecture the table names, where that
+    engine's packages are installed; ``torch`` otherwise. UsageError (one line) for a
+    precision only graph engines run (int8) where none can."""
+    entry = FASTEST.get(precision)
+    why = _not_graph(model, precision, device, entry)
+    if entry is not None and why is None:
+        engine = entry[0]
+        missing = [name for name in _packages(engine, precision)
+                   if importlib.util.find_spec(name) is None]
+        if not missing:
+            return engine, precision, (f"{architecture(model)} {precision}: measured faster "
+                                       "than torch and as accurate")
+        why = f"{engine} needs {', '.join(missing)}, not installed: {INSTALL}"
+    if precision not in ENGINES["torch"]:
+        fix = "" if "not installed" in why else (
+            "; name one: engine='openvino' or 'onnxruntime' (--engine)")
+        raise UsageError(f"precision {precision} runs by a graph engine only, and auto "
+                         f"picks none: {why}{fix}")
+    return "torch", precision, why
+
+
+def _not_graph(model: nn.Module, precision: str, device: torch.device | str | None,
+               entry: tuple[str, frozenset[str]] | None) -> str | None:
+    """Why ``auto`` runs `model` by torch whatever is installed; None where :data:`FASTEST`'s
+    `entry` applies."""
+    name = architecture(model)
+    weights = next(iter(model.parameters()), None) if isinstance(model, nn.Module) else None
+    if device is None:
+        device = "cpu" if weights is None else weights.device
+    if name is None:
+        return "a network of your own (graph engines only for the measured project models)"
+    if weights is None or not hasattr(model, "checkpoint_info"):
+        return f"{name} has no trained weights (only a checkpoint's are built once and kept)"
+    if torch.device(device).type != "cpu":
+        return f"it runs on {device} (graph engines run on the CPU)"
+    if entry is None:
+        return f"no engine was measured faster than torch in {precision}"
+    if name not in entry[1]:
+        return (f"{entry[0]} {precision} was measured on {', '.join(sorted(entry[1]))}, "
+                f"not {name}")
+    return None
+
+
+def _note(text: str) -> None:
+    """One line on stderr: what ``auto`` chose or met."""
+    print(f"dicc: {text}", file=sys.stderr, flush=True)
+
+
+def _first_line(error: BaseException, limit: int = 200) -> str:
+    """`error` as one short line: its type and the first line of its message."""
+    lines = str(error).strip().splitlines()
+    text = f"{type(error).__name__}: {lines[0] if lines else ''}"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 class TorchEngine(Engine):
     """The model under ``torch.inference_mode`` and the precision's autocast: with
     :func:`fastest_options`, the bench's fastest path as one plain call."""
@@ -159,10 +268,10 @@ class CompiledEngine(TorchEngine):
 
 
 def calibration_pairs(height: int, width: int, max_disp: int, count: int = CALIBRATION_FRAMES,
-                      seed: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
+                      seed: int = CALIBRATION_SEED) -> list[tuple[np.ndarray, np.ndarray]]:
     """`count` random-dot stereograms (rdsgen, `seed`, disparities up to 3/4 of `max_disp`
     pixels) as float32 (1, 3, H, W) left and right in [0, 1]: the int8 engines' calibration
-    frames (seed 1: not the bench's measured pair, which is seed 0)."""
+    frames."""
     top = max(1.0, 0.75 * max_disp)
     params = RDSParams(height=height, width=width, max_disp=top, min_disp=min(4.0, top / 2),
                        seed=seed)
@@ -250,24 +359,61 @@ class GraphEngine(Engine):
         return _float_outputs(out, left.device)
 
 
-def _onnxruntime(graph: bytes, precision: str, calibration: list, folder: Path) -> Any:
-    """ONNX Runtime's CPU session of `graph` (int8: its convolutions statically quantized,
-    QDQ, per-channel weights, activation ranges from `calibration`) -> run(feed)."""
+# What a runner is: the graph's output arrays of a feed of "left" and "right" arrays.
+Run = Callable[[dict[str, np.ndarray]], list[np.ndarray]]
+
+
+class BoundedGraphEngine(GraphEngine):
+    """``auto``'s graph engine: :class:`GraphEngine` for inputs up to ``limit``
+    pixel-disparities (H x W x the model's max_disp), the torch engine above, where the graph
+    runtime's memory is not bounded like torch's chunked matching (:data:`GRAPH_MAX_VOLUME`);
+    one line on stderr the first time it runs torch."""
+
+    def __init__(self, graph: GraphEngine, limit: int = GRAPH_MAX_VOLUME) -> None:
+        super().__init__(graph.model, graph.engine, graph.precision, graph.keys, graph.run)
+        self.limit, self.disparities = limit, _declared(graph.model).max_disp or 1
+        # A plain attribute, not a submodule: state_dict and .to() see the model once.
+        object.__setattr__(self, "large", TorchEngine(graph.model, graph.precision))
+        self.switched = False
+
+    def forward(self, left: Tensor, right: Tensor) -> dict[str, Tensor]:
+        """(B, 3, H, W) pair in [0, 1] -> the model's output dict, float32."""
+        height, width = left.shape[-2:]
+        if height * width * self.disparities <= self.limit:
+            return super().forward(left, right)
+        if not self.switched:
+            self.switched = True
+            _note(f"{height}x{width} at D {self.disparities} is more than {self.engine}'s "
+                  f"memory bound of {self.limit:.1e} pixel-disparities: running torch for "
+                  "such inputs")
+        return self.large(left, right)
+
+
+def _onnxruntime_files(graph: bytes, precision: str, calibration: list,
+                       scratch: Path) -> dict[str, bytes]:
+    """What ONNX Runtime's session is built from: ``model.onnx``, `graph` itself, or for int8
+    its convolutions statically quantized (QDQ, per-channel weights, activation ranges from
+    `calibration`), made in the folder `scratch`."""
+    if precision != "int8":
+        return {"model.onnx": graph}
+    quantization = _optional("onnxruntime.quantization")
+    source, target = scratch / "fp32.onnx", scratch / "int8.onnx"
+    source.write_bytes(graph)
+    quantization.quantize_static(
+        str(source), str(target), _Calibration(calibration),
+        quant_format=quantization.QuantFormat.QDQ, per_channel=True,
+        op_types_to_quantize=["Conv"], activation_type=quantization.QuantType.QInt8,
+        weight_type=quantization.QuantType.QInt8)
+    return {"model.onnx": target.read_bytes()}
+
+
+def _onnxruntime_runner(folder: Path, precision: str) -> Run:
+    """ONNX Runtime's CPU session of ``folder/model.onnx`` (either precision) -> run(feed)."""
     ort = _optional("onnxruntime")
-    if precision == "int8":
-        quantization = _optional("onnxruntime.quantization")
-        source, target = folder / "fp32.onnx", folder / "int8.onnx"
-        source.write_bytes(graph)
-        reader = _Calibration(calibration)
-        quantization.quantize_static(
-            str(source), str(target), reader, quant_format=quantization.QuantFormat.QDQ,
-            per_channel=True, op_types_to_quantize=["Conv"],
-            activation_type=quantization.QuantType.QInt8,
-            weight_type=quantization.QuantType.QInt8)
-        graph = target.read_bytes()
     options = ort.SessionOptions()
     options.intra_op_num_threads = torch.get_num_threads()  # as torch's, for a fair comparison
-    session = ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+    session = ort.InferenceSession(str(folder / "model.onnx"), options,
+                                   providers=["CPUExecutionProvider"])
     return lambda feed: session.run(None, feed)
 
 
@@ -287,24 +433,35 @@ _NOT_QUANTIZED = ("MatMul", "Add", "Multiply", "Subtract", "Divide", "Interpolat
                   "ReduceMax", "Softmax", "Concat")
 
 
-def _openvino(graph: bytes, precision: str, calibration: list, folder: Path) -> Any:
-    """OpenVINO's CPU compiled model of `graph` (fp32 forced: on AMX CPUs OpenVINO's default
-    is bf16; int8: NNCF post-training quantization of the convolutions, mixed preset, on
-    `calibration`) -> run(feed)."""
-    ov = _optional("openvino")
-    path = folder / "model.onnx"
+def _openvino_files(graph: bytes, precision: str, calibration: list,
+                    scratch: Path) -> dict[str, bytes]:
+    """What OpenVINO compiles: ``model.onnx``, `graph` itself, or for int8 the NNCF
+    post-training quantization of its convolutions (mixed preset, on `calibration`) as
+    OpenVINO's ``model.xml`` and ``model.bin``, made in the folder `scratch`."""
+    if precision != "int8":
+        return {"model.onnx": graph}
+    ov, nncf = _optional("openvino"), _optional("nncf")
+    path = scratch / "model.onnx"
     path.write_bytes(graph)
+    network = ov.Core().read_model(str(path))
+    dataset = nncf.Dataset(calibration, lambda pair: {"left": pair[0], "right": pair[1]})
+    # As for ONNX Runtime, only the convolutions (the work): quantizing NNCF's default set
+    # too (the soft-argmin's products and sums, the upsampling) moved DICC's disparity by
+    # 0.88 px on average against 0.03 px, at the same speed (96x192, D 24, dicc-rds).
+    others = nncf.IgnoredScope(types=list(_NOT_QUANTIZED), validate=False)
+    network = nncf.quantize(network, dataset, subset_size=len(calibration),
+                            preset=nncf.QuantizationPreset.MIXED, ignored_scope=others)
+    ov.save_model(network, str(scratch / "model.xml"), compress_to_fp16=False)
+    return {name: (scratch / name).read_bytes() for name in ("model.xml", "model.bin")}
+
+
+def _openvino_runner(folder: Path, precision: str) -> Run:
+    """OpenVINO's CPU compiled model of the files of :func:`_openvino_files` in `folder`
+    (fp32 forced: on AMX CPUs OpenVINO's default is bf16) -> run(feed)."""
+    ov = _optional("openvino")
     core = ov.Core()
-    network = core.read_model(str(path))
-    if precision == "int8":
-        nncf = _optional("nncf")
-        dataset = nncf.Dataset(calibration, lambda pair: {"left": pair[0], "right": pair[1]})
-        # As for ONNX Runtime, only the convolutions (the work): quantizing NNCF's default set
-        # too (the soft-argmin's products and sums, the upsampling) moved DICC's disparity by
-        # 0.88 px on average against 0.03 px, at the same speed (96x192, D 24, dicc-rds).
-        others = nncf.IgnoredScope(types=list(_NOT_QUANTIZED), validate=False)
-        network = nncf.quantize(network, dataset, subset_size=len(calibration),
-                                preset=nncf.QuantizationPreset.MIXED, ignored_scope=others)
+    quantized = folder / "model.xml"
+    network = core.read_model(str(quantized if quantized.is_file() else folder / "model.onnx"))
     hint = {"bf16": "bf16"}.get(precision, "f32")  # int8 runs its unquantized ops in f32
     compiled = core.compile_model(network, "CPU", {
         "INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": torch.get_num_threads()})
@@ -318,32 +475,91 @@ def _openvino(graph: bytes, precision: str, calibration: list, folder: Path) -> 
     return run
 
 
+# graph engine -> (the files its runner is built from, the runner of a folder of them)
+_RUNTIMES = {"onnxruntime": (_onnxruntime_files, _onnxruntime_runner),
+             "openvino": (_openvino_files, _openvino_runner)}
+
+
+def build_runtime(engine: str, graph: bytes, precision: str, calibration: list,
+                  folder: Path) -> Run:
+    """`engine`'s runner (``onnxruntime`` or ``openvino``) of the ONNX `graph` in `precision`,
+    int8 calibrated on `calibration` ((left, right) float32 (1, 3, H, W) arrays), its files
+    made and written in the existing `folder`."""
+    files, runner = _RUNTIMES[engine]
+    for name, data in files(graph, precision, calibration, folder).items():
+        (folder / name).write_bytes(data)
+    return runner(folder, precision)
+
+
+# The options the graph engines set on their copy of a project model: chunked matching (the
+# export's memory bound) and the ``split`` Matching Net (the folded copy of ``fast`` is Python
+# bookkeeping the exporter cannot trace; split runs the same first-layer trick, and the graph
+# runtimes fold batch norm themselves).
+_GRAPH_OPTIONS = {"matching_mode": "chunked", "matching_impl": "split"}
+
+
+def _graph_options(model: nn.Module) -> dict[str, Any]:
+    """The entries of :data:`_GRAPH_OPTIONS` that `model`'s config has."""
+    config = getattr(model, "config", None)
+    if not isinstance(model, StereoModel) or not dataclasses.is_dataclass(config):
+        return {}
+    fields = {f.name for f in dataclasses.fields(config)}
+    return {key: value for key, value in _GRAPH_OPTIONS.items() if key in fields}
+
+
+def _cache_key(model: nn.Module, engine: str, precision: str, example_shape: tuple[int, int],
+               calibration: list | None) -> str | None:
+    """The engine cache's key of `model` built so (:func:`dicc.hub.engine_cache.engine_key`);
+    None for a network it cannot key."""
+    recipe: dict[str, Any] = {"example": list(example_shape), "opset": DEFAULT_OPSET,
+                              "calibration": None}
+    if precision == "int8":
+        if calibration is None:
+            recipe["calibration"] = {"frames": CALIBRATION_FRAMES, "seed": CALIBRATION_SEED,
+                                     "max_disp": _declared(model).max_disp or 48}
+        else:
+            digest = hashlib.sha256()
+            for array in (array for pair in calibration for array in pair):
+                digest.update(np.ascontiguousarray(array, np.float32).tobytes())
+            recipe["calibration"] = {"given": digest.hexdigest()}
+    return engine_cache.engine_key(model, _graph_options(model), engine, precision, recipe,
+                                   _packages(engine, precision))
+
+
+def _declared(model: nn.Module) -> StereoAdapter:
+    return StereoAdapter(model, type(model).__name__)
+
+
 def compile_engine(model: nn.Module, engine: str = "torch", precision: str = "fp32",
                    example_shape: tuple[int, int] = (96, 192),
-                   calibration: list | None = None) -> Engine:
+                   calibration: list | None = None, cache: bool = True) -> Engine:
     """`model` (a project stereo model or any torch network with the output dict) run by
     `engine` in `precision`; ``example_shape`` (H, W pixels) is the export's example and the
     int8 calibration size, ``calibration`` overrides the calibration pairs (float32
     (1, 3, H, W) arrays, :func:`calibration_pairs`). ``torch`` and ``compile`` change `model`
-    in place (:func:`fastest_options`); the graph engines export a copy."""
+    in place (:func:`fastest_options`); the graph engines export a copy, and with `cache`
+    keep what they build in the engine cache (:mod:`dicc.hub.engine_cache`) and take it from
+    there the next time. ``auto``: the engine :func:`choose_engine` picks."""
     check_engine(engine, precision)
+    if engine == "auto":
+        return _auto(model, precision, example_shape, calibration, cache)
     if engine == "torch":
         return TorchEngine(model, precision)
     if engine == "compile":
         return CompiledEngine(model, precision)
-    declared = StereoAdapter(model, type(model).__name__)
+    declared = _declared(model)
     if declared.cpu_only or not any(True for _ in model.parameters()):
         name = model.config.name if isinstance(model, StereoModel) else type(model).__name__
         raise UsageError(f"engine {engine} exports a torch network with weights; {name} has "
                          "none: use --engine torch")
     for package in _packages(engine, precision):
         _optional(package)  # a broken install fails here, before the minutes of exporting
+    key = _cache_key(model, engine, precision, example_shape, calibration) if cache else None
+    if key is not None and (cached := _from_cache(model, engine, precision, key)) is not None:
+        return cached
     source = fastest_options(copy.deepcopy(model)).float()
-    if isinstance(source, StereoModel) and "matching_impl" in {
-            f.name for f in dataclasses.fields(source.config)}:
-        # The folded copy of ``fast`` is Python bookkeeping the exporter cannot trace; split
-        # runs the same first-layer trick and the graph runtimes fold batch norm themselves.
-        source.matching_impl = "split"
+    for option, value in _graph_options(source).items():
+        setattr(source, option, value)
     height, width = example_shape
     generator = torch.Generator().manual_seed(0)
     example = tuple(torch.rand(1, 3, height, width, generator=generator) for _ in range(2))
@@ -353,7 +569,75 @@ def compile_engine(model: nn.Module, engine: str = "torch", precision: str = "fp
     graph = fold_weights(export_graph(source, keys, example).model_proto)
     if calibration is None and precision == "int8":
         calibration = calibration_pairs(height, width, declared.max_disp or 48)
-    build = _onnxruntime if engine == "onnxruntime" else _openvino
-    with tempfile.TemporaryDirectory(prefix="dicc-engine-") as folder:
-        run = build(graph, precision, calibration or [], Path(folder))
+    files, runner = _RUNTIMES[engine]
+    with tempfile.TemporaryDirectory(prefix="dicc-engine-") as scratch:
+        made = files(graph, precision, calibration or [], Path(scratch))
+        folder = None if key is None else _to_cache(key, made, engine, precision, keys)
+        if folder is None:
+            folder = Path(scratch) / "entry"
+            folder.mkdir()
+            for name, data in made.items():
+                (folder / name).write_bytes(data)
+        run = runner(folder, precision)
     return GraphEngine(model, engine, precision, keys, run)
+
+
+def _from_cache(model: nn.Module, engine: str, precision: str, key: str) -> GraphEngine | None:
+    """The engine cache's `engine` of `model` under `key`; None where there is none, or where
+    the entry cannot be read (removed, with a one-line warning, to be built again)."""
+    try:
+        found = engine_cache.lookup(key)
+        if found is None:
+            return None
+        folder, entry = found
+        run = _RUNTIMES[engine][1](folder, precision)
+        return GraphEngine(model, engine, precision, tuple(entry["keys"]), run)
+    except Exception as err:  # noqa: BLE001 - any damage to an entry means: build it again
+        print(f"dicc: warning: the cached {engine} engine {engine_cache.cache_root() / key} "
+              f"cannot be read ({_first_line(err)}): building it again", file=sys.stderr)
+        engine_cache.discard(key)
+        return None
+
+
+def _to_cache(key: str, files: dict[str, bytes], engine: str, precision: str,
+              keys: tuple[str, ...]) -> Path | None:
+    """Store a built engine's `files` as the cache entry `key`; its folder, or None (and a
+    one-line warning) where the cache cannot be written."""
+    entry = {"engine": engine, "precision": precision, "keys": list(keys),
+             "versions": engine_cache.versions(_packages(engine, precision))}
+    try:
+        return engine_cache.store(key, files, entry)
+    except (OSError, UsageError) as err:
+        print(f"dicc: warning: cannot keep the {engine} engine in the engine cache "
+              f"{engine_cache.cache_root()} ({_first_line(err)}): it is built again next time; "
+              "set DICC_CACHE_DIR to a writable folder", file=sys.stderr)
+        return None
+
+
+def _auto(model: nn.Module, precision: str, example_shape: tuple[int, int],
+          calibration: list | None, cache: bool) -> Engine:
+    """`model` run by the engine :func:`choose_engine` picks, saying so on stderr where that
+    is a graph engine; torch, with a one-line note naming the failure, where its build fails
+    (int8, which torch does not run: a UsageError naming it)."""
+    engine, precision, why = choose_engine(model, precision)
+    if engine == "torch":
+        return TorchEngine(model, precision)
+    key = _cache_key(model, engine, precision, example_shape, calibration) if cache else None
+    place = engine_cache.cache_root()
+    if key is not None and (place / key).is_dir():
+        kept = f"its build is read from the engine cache {place}"
+    elif key is not None:
+        kept = f"it is built once (about a minute) and kept in the engine cache {place}"
+    else:
+        kept = "it is built now (about a minute)"
+    _note(f"running {engine} {precision} (engine auto; {why}); {kept}; opt out: {OPT_OUT}")
+    try:
+        graph = compile_engine(model, engine, precision, example_shape, calibration, cache)
+    except Exception as err:  # noqa: BLE001 - any failure of export or build: run torch
+        if precision not in ENGINES["torch"]:
+            raise UsageError(f"engine {engine} could not build the model in {precision} "
+                             f"({_first_line(err)}); try another engine (--engine)") from None
+        _note(f"{engine} could not build the model ({_first_line(err)}): running torch")
+        return TorchEngine(model, precision)
+    # int8, which torch does not run, stays on its graph engine at every size
+    return BoundedGraphEngine(graph) if precision in ENGINES["torch"] else graph

@@ -46,7 +46,7 @@ from dicc.hub.contract import (
     checked_sign,
     probe_outputs,
 )
-from dicc.hub.engines import check_engine, compile_engine
+from dicc.hub.engines import Engine, check_engine, choose_engine, compile_engine
 from dicc.hub.shipped import SHIPPED, check_binding, shipped_model
 from dicc.hub.sources import (
     ONNX_SUFFIX,
@@ -92,8 +92,7 @@ class LoadedModel:
     """
 
     def __init__(self, spec: str, name: str, source: str, device: torch.device, built: Built,
-                 checkpoint: dict[str, Any] | None = None, engine: str | None = None,
-                 precision: str | None = None,
+                 checkpoint: dict[str, Any] | None = None,
                  rebuild: Callable[[int], Built] | None = None) -> None:
         self.spec = spec  # what the user passed
         self.name = name  # registry name, or the user network's spec / file name
@@ -101,8 +100,6 @@ class LoadedModel:
         self.source = source
         self.device = device
         self.checkpoint = checkpoint  # the checkpoint's sidecar, where there is one
-        self.engine = engine  # dicc.hub.engines engine running ``model`` (None: the model)
-        self.precision = precision  # the engine's precision
         self.built = built
         self.rebuild = rebuild
         self._ranges = {built.capabilities.max_disp: built}  # range (px) -> the model made at it
@@ -127,6 +124,18 @@ class LoadedModel:
     @property
     def model(self) -> Any:
         return self.built.model
+
+    @property
+    def engine(self) -> str | None:
+        """The dicc.hub.engines engine running ``model`` at the range bound now (``torch``,
+        ``onnxruntime``, ...); None: the model as loaded."""
+        return self.model.engine if isinstance(self.model, Engine) else None
+
+    @property
+    def precision(self) -> str | None:
+        """The precision of :attr:`engine` (``fp32``, ``int8``, ...); None: the model as
+        loaded."""
+        return self.model.precision if isinstance(self.model, Engine) else None
 
     @property
     def capabilities(self) -> Capabilities:
@@ -209,6 +218,9 @@ def resolve_model(
     """Build or load the model that ``spec`` names, in eval mode on ``device``; with an
     ``engine`` or a ``precision`` (``dicc eval/predict --engine/--precision``), run by
     :func:`dicc.hub.engines.compile_engine` (engine default ``torch``, precision ``fp32``).
+    ``engine="auto"`` without a precision (``dicc eval/predict`` given neither): the graph
+    engine ``auto`` picks in fp32 where it picks one (:func:`dicc.hub.engines.choose_engine`),
+    else the model as loaded.
 
     ``spec`` is one of the texts of the module docstring, or a network object itself (a
     ``torch.nn.Module`` or any callable ``net(left, right)``), which is put behind the
@@ -219,16 +231,21 @@ def resolve_model(
     :data:`DEFAULT_MAX_DISP`.
     """
     device = torch.device(device)
+    graph_only = engine == "auto" and precision is None
     if engine is not None or precision is not None:
         engine, precision = engine or "torch", precision or "fp32"
         check_engine(engine, precision)  # before the minutes a model can take to load
     loaded = _resolve(spec, max_disp, default_max_disp, device, allow_untrained)
-    return loaded if engine is None else _with_engine(loaded, engine, precision)
+    return loaded if engine is None else _with_engine(loaded, engine, precision, graph_only)
 
 
-def _with_engine(loaded: LoadedModel, engine: str, precision: str) -> LoadedModel:
-    """``loaded`` run by ``engine`` in ``precision`` (its range open where ``loaded``'s is)."""
+def _with_engine(loaded: LoadedModel, engine: str, precision: str,
+                 graph_only: bool = False) -> LoadedModel:
+    """``loaded`` run by ``engine`` in ``precision``, each range it is made at (its range open
+    where ``loaded``'s is); ``graph_only``: where ``auto`` picks torch, the model as loaded."""
     def engined(inner: Built) -> Built:
+        if graph_only and choose_engine(inner.model, precision)[0] == "torch":
+            return inner
         runner = compile_engine(inner.model, engine, precision)
         adapter = StereoAdapter(runner, inner.adapter.label, inner.capabilities.max_disp,
                                 inner.adapter.sign).to(loaded.device).eval()
@@ -237,7 +254,7 @@ def _with_engine(loaded: LoadedModel, engine: str, precision: str) -> LoadedMode
 
     rebuild = loaded.rebuild
     return LoadedModel(loaded.spec, loaded.name, loaded.source, loaded.device,
-                       engined(loaded.built), loaded.checkpoint, engine, precision,
+                       engined(loaded.built), loaded.checkpoint,
                        None if rebuild is None else lambda max_disp: engined(rebuild(max_disp)))
 
 

@@ -521,6 +521,7 @@ def _run_eval(config: EvalConfig, progress: bool) -> EvalResult:
     result.model = {
         "spec": loaded.spec, "name": loaded.name, "source": loaded.source,
         "max_disp": loaded.max_disp, "config": loaded.config, "checkpoint": loaded.checkpoint,
+        "engine": loaded.engine, "precision": loaded.precision,  # None: the model as loaded
     }
     result.dataset = {
         "spec": config.data, "name": dataset.name, "split": dataset.split,

@@ -31,6 +31,7 @@ from dicc.hub.engines import (
     CompiledEngine,
     GraphEngine,
     TorchEngine,
+    build_runtime,
     calibration_pairs,
     check_engine,
     compile_engine,
@@ -175,9 +176,10 @@ def test_the_graph_runtimes_run_a_graph_in_each_precision(engine, precision):
     left, right = calibration[0]
     feed = {"left": left, "right": right}
     with tempfile.TemporaryDirectory() as folder:
-        expected = engines._onnxruntime(_tiny_graph(), "fp32", [], Path(folder))(feed)[0]
-        build = engines._onnxruntime if engine == "onnxruntime" else engines._openvino
-        got = build(_tiny_graph(), precision, calibration, Path(folder))(feed)[0]
+        reference, built = Path(folder) / "reference", Path(folder) / "built"
+        reference.mkdir(), built.mkdir()
+        expected = build_runtime("onnxruntime", _tiny_graph(), "fp32", [], reference)(feed)[0]
+        got = build_runtime(engine, _tiny_graph(), precision, calibration, built)(feed)[0]
     difference = np.abs(got - expected)
     scale = np.abs(expected).mean()
     if precision == "fp32":
@@ -201,8 +203,10 @@ def test_openvino_int8_quantizes_a_folded_graph_with_nncf():
     graph = engines.fold_weights(onnx.load_from_string(_tiny_graph(masked=True)))
     feed = {"left": calibration[0][0], "right": calibration[0][1]}
     with tempfile.TemporaryDirectory() as folder:
-        expected = engines._onnxruntime(graph, "fp32", [], Path(folder))(feed)[0]
-        got = engines._openvino(graph, "int8", calibration, Path(folder))(feed)[0]
+        reference, built = Path(folder) / "reference", Path(folder) / "built"
+        reference.mkdir(), built.mkdir()
+        expected = build_runtime("onnxruntime", graph, "fp32", [], reference)(feed)[0]
+        got = build_runtime("openvino", graph, "int8", calibration, built)(feed)[0]
     difference = np.abs(got - expected)
     assert 0 < difference.mean() < 0.25 * np.abs(expected).mean()
 
@@ -227,7 +231,8 @@ def test_a_graph_engine_gives_the_output_dict_and_checks_the_size():
 def test_every_engine_of_dicc_rds_stays_near_the_plain_path(engine, precision, pair, plain):
     if engine != "compile":
         pytest.importorskip(engine)
-    model = compile_engine(dicc.load_pretrained("dicc-rds"), engine, precision, (HEIGHT, WIDTH))
+    model = compile_engine(dicc.load_pretrained("dicc-rds"), engine, precision, (HEIGHT, WIDTH),
+                           cache=False)  # the build itself, not the engine cache
     worst, mean = _differences(model(*pair), plain)
     if precision == "fp32":
         assert worst < FP32_MAX
