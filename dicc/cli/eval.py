@@ -16,7 +16,8 @@ eth3d, motorcycle, pairs; the options are the dataset's, e.g. resolution=full) o
 .h5 file.
 The JSON holds per-image metrics, per-image-mean and pooled aggregates per region (all, noc,
 fg/bg where the data has a foreground mask), runtime per frame, peak memory, the model's
-config, the dataset spec and the package version.
+config and the engine and precision that ran it (null: the model as loaded), the dataset spec
+and the package version.
 """
 
 from __future__ import annotations

@@ -69,13 +69,14 @@ FASTEST: dict[str, tuple[str, frozenset[str]]] = {
     "fp32": ("onnxruntime", frozenset({"dicc", "dicc-lite", "dicc-unet"})),
     "int8": ("openvino", frozenset({"dicc", "dicc-lite", "dicc-unet"})),
 }
-# Auto runs torch, not its graph engine, for inputs of more than this many pixel-disparities
-# (H x W x the model's max_disp): ONNX Runtime's forward does not stay within the memory that
-# torch's chunked matching bounds. Measured (peak RSS of one forward in a fresh process,
-# dicc-rds-random, fp32, 2 threads): at 1000x1500 / D 402 (6.0e8) the forward added 3.5 GiB
-# to the process against torch's 1.1 GiB; at this bound it adds about what torch's does at
-# Middlebury size, and 384x1280 / D 192 (9.4e7) stays on the graph engine.
-GRAPH_MAX_VOLUME = 2 * 10**8
+# Auto runs torch, not its graph engine, for inputs of more than this many pixels (H x W):
+# ONNX Runtime's forward holds its activations, about 1.9 KiB a pixel, where torch's chunked
+# matching holds about 0.7 KiB; the disparity range adds little to either. Measured (the peak
+# RSS of one forward in a fresh process, dicc-rds-random, fp32, 2 threads, 1000x1500): the
+# forward added 2953 MiB at D 66 and 3525 MiB at D 402 to ONNX Runtime's process, 1025 and
+# 1152 MiB to torch's. Up to this bound (384x1280 and 540x960 within it) the graph engine's
+# forward adds about what torch's does at Middlebury size. OpenVINO's was not measured.
+GRAPH_MAX_PIXELS = 600_000
 ENGINE_VARIABLE = "DICC_ENGINE"  # the default engine of the plain calls (default auto)
 OPT_OUT = "--engine torch or engine='torch'"
 
@@ -364,14 +365,14 @@ Run = Callable[[dict[str, np.ndarray]], list[np.ndarray]]
 
 
 class BoundedGraphEngine(GraphEngine):
-    """``auto``'s graph engine: :class:`GraphEngine` for inputs up to ``limit``
-    pixel-disparities (H x W x the model's max_disp), the torch engine above, where the graph
-    runtime's memory is not bounded like torch's chunked matching (:data:`GRAPH_MAX_VOLUME`);
-    one line on stderr the first time it runs torch."""
+    """``auto``'s graph engine: :class:`GraphEngine` for inputs up to ``limit`` pixels
+    (H x W), the torch engine above, where the graph runtime's memory is not bounded like
+    torch's chunked matching (:data:`GRAPH_MAX_PIXELS`); one line on stderr the first time it
+    runs torch."""
 
-    def __init__(self, graph: GraphEngine, limit: int = GRAPH_MAX_VOLUME) -> None:
+    def __init__(self, graph: GraphEngine, limit: int = GRAPH_MAX_PIXELS) -> None:
         super().__init__(graph.model, graph.engine, graph.precision, graph.keys, graph.run)
-        self.limit, self.disparities = limit, _declared(graph.model).max_disp or 1
+        self.limit = limit
         # A plain attribute, not a submodule: state_dict and .to() see the model once.
         object.__setattr__(self, "large", TorchEngine(graph.model, graph.precision))
         self.switched = False
@@ -379,13 +380,12 @@ class BoundedGraphEngine(GraphEngine):
     def forward(self, left: Tensor, right: Tensor) -> dict[str, Tensor]:
         """(B, 3, H, W) pair in [0, 1] -> the model's output dict, float32."""
         height, width = left.shape[-2:]
-        if height * width * self.disparities <= self.limit:
+        if height * width <= self.limit:
             return super().forward(left, right)
         if not self.switched:
             self.switched = True
-            _note(f"{height}x{width} at D {self.disparities} is more than {self.engine}'s "
-                  f"memory bound of {self.limit:.1e} pixel-disparities: running torch for "
-                  "such inputs")
+            _note(f"{height}x{width} is more than the {self.limit:,} pixels {self.engine} "
+                  "runs within torch's memory bound: running torch for such inputs")
         return self.large(left, right)
 
 

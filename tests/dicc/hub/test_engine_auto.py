@@ -90,18 +90,18 @@ def test_load_pretrained_runs_the_fastest_engine_and_says_so(auto, exports, caps
 
 def test_inputs_above_the_memory_bound_run_torch(auto, exports, capsys):
     model = dicc.load_pretrained("dicc-rds-random", precision="fp32")
-    assert model.limit == engines.GRAPH_MAX_VOLUME and model.disparities == 66
+    assert model.limit == engines.GRAPH_MAX_PIXELS
     left, right = _pair()
     graph = model(left, right)["disp"]
-    model.limit = 48 * 96 * 66 - 1  # this pair is one pixel-disparity too many
+    model.limit = 48 * 96 - 1  # this pair is one pixel too many
     capsys.readouterr()
     large = [model(left, right)["disp"] for _ in range(2)]
     expected = dicc.load_pretrained("dicc-rds-random", precision="fp32", engine="torch")
     assert torch.equal(large[0], expected(left, right)["disp"])
     assert not torch.equal(large[0], graph)  # the stand-in graph computes something else
     err = capsys.readouterr().err
-    assert err == ("dicc: 48x96 at D 66 is more than onnxruntime's memory bound of 3.0e+05 "
-                   "pixel-disparities: running torch for such inputs\n")
+    assert err == ("dicc: 48x96 is more than the 4,607 pixels onnxruntime runs within "
+                   "torch's memory bound: running torch for such inputs\n")
 
 
 def test_int8_reaches_openvino_and_bf16_torch(auto, exports, capsys):
