@@ -181,7 +181,9 @@ def measure(task: Task) -> dict[str, Any]:
     if task.engine:
         start = time.perf_counter()
         engine = StereoAdapter(
-            compile_engine(model, task.engine, task.precision, (task.height, task.width)),
+            # As the user's call builds it (its example size and calibration), uncached:
+            # the build is measured, not the engine cache.
+            compile_engine(model, task.engine, task.precision, cache=False),
             task.label, capabilities.max_disp)
         engine(left, right)
         compile_s = time.perf_counter() - start
