@@ -78,6 +78,7 @@ class Figure:
     interval: Interval | None = None
 
     def cell(self) -> str:
+        """The table's text: the figure, or ``NOT TESTED: reason``."""
         return f"{NOT_TESTED}: {self.reason}" if self.reason else self.text
 
     def as_dict(self) -> dict[str, Any]:
@@ -91,6 +92,7 @@ class Figure:
 
 
 def untested(reason: str) -> Figure:
+    """A figure that could not be measured, and why."""
     return Figure(reason=reason)
 
 
@@ -103,15 +105,15 @@ def measured(value: Interval, digits: int = 2, why_none: str = "no finite value"
 
 @dataclass
 class Context:
-    """What the columns read: the plan, the scores, the matching suite's frames and the
-    robustness document (None: no ``robustness`` JSON named)."""
+    """What the columns read: the plan, the scores, the matching suite's frames, the
+    robustness document (None: no ``robustness`` JSON named) and each model's matching
+    figures (:func:`matching_figures`, by spec)."""
 
     plan: Plan
     scorer: Scorer
     frames: list[Frame]
-    options: FrameOptions
     robustness: dict[str, Any] | None
-    figures: dict[str, dict[str, Figure]] = field(default_factory=dict)  # matching, by spec
+    figures: dict[str, dict[str, Figure]] = field(default_factory=dict)
 
     def score(self, entry: Entry, key: str) -> dict[str, Any] | None:
         return self.scorer.scores.get((entry.spec, key))
@@ -186,6 +188,7 @@ def matching_outputs(entry: Entry, frames: list[Frame], options: FrameOptions
         return f"its code failed: {entry.failure}"
     try:
         loaded, _ = entry.at(round_max_disp(math.ceil(options.high)))
+
         def on_device(left: Tensor, right: Tensor) -> dict[str, Any]:
             return loaded(left.to(loaded.device), right.to(loaded.device))
 
@@ -310,7 +313,8 @@ def _mce(ctx: Context, entry: Entry) -> Figure:
         _fields(e).estimate)]
     if not texts:
         return untested(mine[0].get("reason") or "no finite value")
-    return Figure(f"vs {reference}: " + ", ".join(texts), interval=_fields(mine[0]))
+    partial = f" ({mine[0]['reason']})" if mine[0].get("reason") else ""  # of the common ones
+    return Figure(f"vs {reference}: " + ", ".join(texts) + partial, interval=_fields(mine[0]))
 
 
 def _attacks(ctx: Context, entry: Entry) -> Figure:
@@ -335,58 +339,61 @@ def _attacks(ctx: Context, entry: Entry) -> Figure:
 
 @dataclass(frozen=True)
 class Column:
-    """One column: its heading, its figure for a model, and the sentence saying what it
-    measures (from the context: frames, sizes, seeds)."""
+    """One column: its heading, its figure for a model, the sentence saying what it
+    measures (from the plan: frames, sizes, seeds), and whether a clock measured it
+    (``timed``: stored under the row's ``runtime``, as the scores keep their timings)."""
 
     heading: str
     figure: Callable[[Context, Entry], Figure]
-    describe: Callable[[Context], str]
+    describe: Callable[[Plan], str]
+    timed: bool = False
 
 
 COLUMNS: tuple[Column, ...] = (
-    Column("parameters", _parameters, lambda ctx: "Learnable parameters (0 for a classical "
+    Column("parameters", _parameters, lambda plan: "Learnable parameters (0 for a classical "
            "method)."),
-    Column("GFLOPs 384x1280", _gflops, lambda ctx: (
+    Column("GFLOPs 384x1280", _gflops, lambda plan: (
         f"GFLOPs of one forward at {flops.SIZE[0]}x{flops.SIZE[1]} px searching "
         f"{flops.MAX_DISP} px (a network with a fixed range keeps its own), counted by "
         "PyTorch's flop counter: 2 per multiply-add, nothing for elementwise work.")),
-    Column("latency (ms/frame)", _latency, lambda ctx: (
+    Column("latency (ms/frame)", _latency, lambda plan: (
         f"Warm milliseconds per frame on the protocol test set's frames "
-        f"({ctx.plan.base.height}x{ctx.plan.base.width} px when generated) on "
-        f"{ctx.plan.available[0].loaded.device if ctx.plan.available else 'the device'} "
-        "(section 6's measurement; timings on a busy machine are indicative only).")),
-    Column("RDS EPE (px)", _rds("epe", 2), lambda ctx: (
-        f"End-point error on {ctx.plan.reference.note}, pooled over its pixels (section 1's "
+        f"({plan.base.height}x{plan.base.width} px when generated) on "
+        f"{plan.available[0].loaded.device if plan.available else 'the device'} "
+        "(section 6's measurement; timings on a busy machine are indicative only)."),
+        timed=True),
+    Column("RDS EPE (px)", _rds("epe", 2), lambda plan: (
+        f"End-point error on {plan.reference.note}, pooled over its pixels (section 1's "
         "cells; name held-out data of other statistics than training with --rds FILE).")),
-    Column("RDS bad-3 (%)", _rds("bad_3", 1), lambda ctx: (
+    Column("RDS bad-3 (%)", _rds("bad_3", 1), lambda plan: (
         "Percent of those pixels off by more than 3 px.")),
-    Column("suite bad-3 (%)", lambda ctx, e: ctx.figures[e.spec]["accuracy"], lambda ctx: (
-        f"The matching suite's accuracy: bad-3 on {ctx.options.describe()}, the pixels that "
-        "are neither holes nor occluded.")),
+    Column("suite bad-3 (%)", lambda ctx, e: ctx.figures[e.spec]["accuracy"], lambda plan: (
+        f"The matching suite's accuracy: bad-3 on {frame_options(plan.config).describe()}, "
+        "on the pixels that are neither holes nor occluded.")),
     Column("anti-correlated: bad-3 rise", lambda ctx, e: ctx.figures[e.spec]["anticorrelated"],
-           lambda ctx: ("Points of bad-3 gained when the right view is contrast-reversed "
-                        "(nothing matches it): large for a matcher, near 0 for a network "
-                        "that ignores the right view; a paired interval over the frames.")),
+           lambda plan: ("Points of bad-3 gained when the right view is contrast-reversed "
+                         "(nothing matches it): large for a matcher, near 0 for a network "
+                         "that ignores the right view; a paired interval over the frames.")),
     Column("unrelated view: bad-3 rise", lambda ctx, e: ctx.figures[e.spec]["uncorrelated"],
-           lambda ctx: "The same with the right view of another frame."),
+           lambda plan: "The same with the right view of another frame."),
     Column("right view replaced: change (px)",
            lambda ctx, e: ctx.figures[e.spec]["binocular"],
-           lambda ctx: ("Mean |change| of the disparity when the right view is replaced by "
-                        "an unrelated one (0 for a network that never reads it).")),
-    Column("invariance (cost layer)", _invariance, lambda ctx: (
+           lambda plan: ("Mean |change| of the disparity when the right view is replaced by "
+                         "an unrelated one (0 for a network that never reads it).")),
+    Column("invariance (cost layer)", _invariance, lambda plan: (
         "The invariance suite's verdicts on an exposed matching cost (permutation, chunked, "
-        f"locality, shift, forward_cost; {ctx.plan.config.invariance_examples} hypothesis "
-        f"example(s) a property, --stereo-seed {ctx.plan.config.seed}).")),
-    Column("monocular reliance", _reliance, lambda ctx: (
+        f"locality, shift, forward_cost; {plan.config.invariance_examples} hypothesis "
+        f"example(s) a property, --stereo-seed {plan.config.seed}).")),
+    Column("monocular reliance", _reliance, lambda plan: (
         "Section 4c's index b / (|a| + |b|) on cue-conflict frames: 0 matches the views, 1 "
         "reads depth from the left picture.")),
-    Column("Motorcycle EPE / bad-3", _motorcycle, lambda ctx: (
+    Column("Motorcycle EPE / bad-3", _motorcycle, lambda plan: (
         "EPE (px) / bad-3 (%) on the Middlebury Motorcycle pair at 1/"
-        f"{ctx.plan.config.real_scale} size (one pair: no interval).")),
-    Column("mCE (EPE)", _mce, lambda ctx: (
-        f"From {ctx.plan.config.robustness or 'a dicc robustness JSON (none named)'}: the "
+        f"{plan.config.real_scale} size (one pair: no interval).")),
+    Column("mCE (EPE)", _mce, lambda plan: (
+        f"From {plan.config.robustness or 'a dicc robustness JSON (none named)'}: the "
         "mean corruption error of the EPE against the sweep's reference, per views.")),
-    Column("attacks: EPE", _attacks, lambda ctx: (
+    Column("attacks: EPE", _attacks, lambda plan: (
         "From the same JSON: EPE under each gradient attack at its largest budget, both "
         "views where run.")),
 )
@@ -431,8 +438,7 @@ def measures(plan: Plan) -> list[Measure]:
 def rows(plan: Plan, scorer: Scorer) -> dict[str, dict[str, Figure]]:
     """Every available model's figures by column heading; stored with the scores."""
     options = frame_options(plan.config)
-    ctx = Context(plan, scorer, make_frames(options), options,
-                  read_robustness(plan.config.robustness))
+    ctx = Context(plan, scorer, make_frames(options), read_robustness(plan.config.robustness))
     found = {}
     for entry in plan.available:
         try:
@@ -442,12 +448,11 @@ def rows(plan: Plan, scorer: Scorer) -> dict[str, dict[str, Figure]]:
             disps = f"its code failed: {err}"
         ctx.figures[entry.spec] = matching_figures(disps, ctx.frames)
         found[entry.spec] = {c.heading: c.figure(ctx, entry) for c in COLUMNS}
-        scorer.scores[(entry.spec, KEY)] = {
-            "model_spec": entry.spec, "domain_key": KEY,
-            "figures": {name: f.as_dict() for name, f in found[entry.spec].items()}}
-    descriptions = [f"**{c.heading}**: {c.describe(ctx)}" for c in COLUMNS]
-    scorer.scores[("", KEY)] = {"model_spec": "", "domain_key": KEY,
-                                "descriptions": descriptions}
+        scorer.scores[(entry.spec, KEY)] = {"model_spec": entry.spec, "domain_key": KEY, **{
+            part: {c.heading: found[entry.spec][c.heading].as_dict() for c in COLUMNS
+                   if c.timed == (part == "runtime")} for part in ("figures", "runtime")},
+            # A model whose code failed: its row is marked, as every cell of it.
+            **({"failed": str(entry.failure)} if entry.failure is not None else {})}
     return found
 
 
@@ -461,11 +466,11 @@ def table_section(plan: Plan, scores: dict[tuple[str, str], dict[str, Any]]) -> 
         "depth from one picture; aggregates carry their 95 % bootstrap interval over frames "
         "(value [low, high]). A figure that could not be measured says NOT TESTED and why. "
         "The table states numbers; which network matches is read from them."))
-    head = scores.get(("", KEY)) or {}
-    section.add(Paragraph(" ".join(head.get("descriptions", []))))
+    section.add(Paragraph(" ".join(f"**{c.heading}**: {c.describe(plan)}" for c in COLUMNS)))
     body = []
     for entry in plan.available:
-        stored = (scores.get((entry.spec, KEY)) or {}).get("figures", {})
+        row = scores.get((entry.spec, KEY)) or {}
+        stored = {**row.get("figures", {}), **row.get("runtime", {})}
         body.append([entry.shown, *(Figure.from_dict(stored[c.heading]).cell() if c.heading
                                     in stored else f"{NOT_TESTED}: not measured"
                                     for c in COLUMNS)])

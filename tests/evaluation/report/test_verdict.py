@@ -60,7 +60,8 @@ def rendered(sweep, tmp_path_factory):
 
 
 def _figure(scorer, spec: str, column: str) -> verdict.Figure:
-    return verdict.Figure.from_dict(scorer.scores[(spec, verdict.KEY)]["figures"][column])
+    row = scorer.scores[(spec, verdict.KEY)]
+    return verdict.Figure.from_dict({**row["figures"], **row["runtime"]}[column])
 
 
 def test_one_row_per_model_with_every_column_and_intervals(rendered):
@@ -74,6 +75,7 @@ def test_one_row_per_model_with_every_column_and_intervals(rendered):
         assert figure.interval is not None and figure.interval.frames == 5, column
         assert "[" in rows["ssd"][column] and figure.interval.low <= figure.interval.high
     assert _figure(scorer, "sgbm", "monocular reliance").interval.frames == 5
+    assert list(scorer.scores[("ssd", verdict.KEY)]["runtime"]) == ["latency (ms/frame)"]
     # Every column is described in a sentence of its own.
     described = " ".join(b.text for b in section.blocks if hasattr(b, "text"))
     assert all(f"**{column.heading}**:" in described for column in verdict.COLUMNS)
@@ -129,7 +131,7 @@ def test_the_markdown_carries_the_table_and_the_command(rendered):
 def test_the_quick_report_leaves_the_flops_out(rendered):
     plan, scorer, _, _ = rendered
     quick = dataclasses.replace(plan, config=dataclasses.replace(plan.config, gflops=False))
-    ctx = verdict.Context(quick, scorer, [], verdict.frame_options(quick.config), None)
+    ctx = verdict.Context(quick, scorer, [], None)
     assert not ReportConfig.preset(True).gflops
     assert verdict.COLUMNS[1].figure(ctx, plan.available[0]).reason.startswith("left out")
 
