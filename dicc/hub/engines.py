@@ -6,7 +6,8 @@ each behind the model's own call, ``engine(left, right) -> dict``.
 
 - ``torch`` (fp32, bf16, fp16 on CUDA): the model in eval mode under ``torch.inference_mode``
   and the precision's autocast, with chunked matching and the ``fast`` Matching Net.
-- ``compile``: the same through ``torch.compile`` (inductor); each new input size compiles.
+- ``compile``: the same through ``torch.compile`` (inductor), DICC stage by stage with the
+  chunk loop outside the graphs; each new input size compiles.
 - ``onnxruntime`` (fp32, int8) and ``openvino`` (fp32, bf16, int8): the model exported to ONNX
   (:func:`export_graph`) and run on the CPU, int8 by post-training quantization calibrated on
   a few random-dot stereograms; built once per weights and versions and kept in the engine
@@ -44,6 +45,7 @@ from dicc.devices import autocast
 from dicc.errors import UsageError
 from dicc.hub import engine_cache
 from dicc.hub.contract import StereoAdapter
+from dicc.models.dicc.model import DICC
 from dicc.models.registry import architecture_of
 from dicc.models.stereo import StereoModel
 from rdsgen import RDSParams, generate_frame
@@ -77,6 +79,11 @@ FASTEST: dict[str, tuple[str, frozenset[str]]] = {
 # 1152 MiB to torch's. Up to this bound (384x1280 and 540x960 within it) the graph engine's
 # forward adds about what torch's does at Middlebury size. OpenVINO's was not measured.
 GRAPH_MAX_PIXELS = 600_000
+# ... and below this many: ONNX Runtime fp32 against the torch engine, same run (dicc bench,
+# dicc-rds-random, 2 threads, docs/benchmarks.md): 1.20x and 1.25x faster at 384x1280 and
+# 540x960 (491k and 518k pixels), even at 384x960 (369k) and 320x512 (164k), 0.86x at 384x640
+# (246k) and 0.95x at 256x512 (131k): the graph engine pays only from about here.
+GRAPH_MIN_PIXELS = 400_000
 ENGINE_VARIABLE = "DICC_ENGINE"  # the default engine of the plain calls (default auto)
 OPT_OUT = "--engine torch or engine='torch'"
 
@@ -261,11 +268,41 @@ class TorchEngine(Engine):
 
 
 class CompiledEngine(TorchEngine):
-    """:class:`TorchEngine` through ``torch.compile`` (inductor); compiles on first call."""
+    """:class:`TorchEngine` through ``torch.compile`` (`backend`, default inductor), which
+    compiles on the first call of each input size. A DICC model runs as a copy whose Feature
+    Net, per-chunk Matching Net and Refine Net are compiled apart (:func:`compiled_stages`),
+    the chunk loop in Python between them; any other network is compiled whole."""
 
-    def __init__(self, model: nn.Module, precision: str = "fp32") -> None:
+    def __init__(self, model: nn.Module, precision: str = "fp32",
+                 backend: Any = "inductor") -> None:
         super().__init__(model, precision, "compile")
-        object.__setattr__(self, "runner", torch.compile(self.model, backend="inductor"))
+        runner = (compiled_stages(self.model, backend) if isinstance(self.model, DICC)
+                  else torch.compile(self.model, backend=backend))
+        object.__setattr__(self, "runner", runner)
+
+
+def compiled_stages(model: DICC, backend: Any = "inductor") -> DICC:
+    """A copy of `model` (eval mode) with its Feature Net, Matching Net and Refine Net each
+    through ``torch.compile``: the Matching Net on one chunk of shifts, its batch of
+    B x chunk pairs dynamic, so that the chunk loop's shorter last chunk does not compile
+    again (compiling the whole model traces the loop, and recompiles for each chunk length).
+    The Matching Net runs ``split``: the ``fast`` path's first-layer trick without its folded
+    copy, whose fused layers break the graph (the compiler fuses batch norm itself)."""
+    copy_ = copy.deepcopy(model).eval()
+    copy_.matching_impl = "split"
+    net = copy_.matching.unet
+    per_chunk = torch.compile(net.forward_from_first, backend=backend)
+
+    def forward_from_first(first: Tensor) -> Tensor:
+        torch._dynamo.maybe_mark_dynamic(first, 0)  # B x len(chunk) pairs
+        return per_chunk(first)
+
+    # Instance attributes over the methods: the copy's modules, its state_dict unchanged.
+    net.forward_from_first = forward_from_first
+    for stage in (copy_.feature, copy_.refine):
+        if stage is not None:
+            stage.forward = torch.compile(stage.forward, backend=backend)
+    return copy_
 
 
 def calibration_pairs(height: int, width: int, max_disp: int, count: int = CALIBRATION_FRAMES,
@@ -364,29 +401,48 @@ class GraphEngine(Engine):
 Run = Callable[[dict[str, np.ndarray]], list[np.ndarray]]
 
 
-class BoundedGraphEngine(GraphEngine):
-    """``auto``'s graph engine: :class:`GraphEngine` for inputs up to ``limit`` pixels
-    (H x W), the torch engine above, where the graph runtime's memory is not bounded like
-    torch's chunked matching (:data:`GRAPH_MAX_PIXELS`); one line on stderr the first time it
-    runs torch."""
+class AutoEngine(Engine):
+    """``auto``'s engine where its graph engine was measured faster on some input sizes only:
+    the graph engine (made by ``build``, from the engine cache or built, on the first input
+    of ``low``-``high`` pixels, H x W) for inputs in that band, the torch engine for the rest
+    (:data:`GRAPH_MIN_PIXELS`: slower below; :data:`GRAPH_MAX_PIXELS`: torch's chunked
+    matching bounds the memory above). A build that fails runs torch from then on, with a
+    one-line note. ``engine`` says what has run so far (``torch``, the graph engine, or both
+    joined by ``+``; before any call the graph engine's name)."""
 
-    def __init__(self, graph: GraphEngine, limit: int = GRAPH_MAX_PIXELS) -> None:
-        super().__init__(graph.model, graph.engine, graph.precision, graph.keys, graph.run)
-        self.limit = limit
-        # A plain attribute, not a submodule: state_dict and .to() see the model once.
-        object.__setattr__(self, "large", TorchEngine(graph.model, graph.precision))
-        self.switched = False
+    def __init__(self, model: nn.Module, engine: str, precision: str,
+                 build: Callable[[], Engine], low: int | None = None,
+                 high: int | None = None) -> None:
+        super().__init__(model, engine, precision)
+        self.graph_engine, self.build = engine, build
+        self.low = GRAPH_MIN_PIXELS if low is None else low
+        self.high = GRAPH_MAX_PIXELS if high is None else high
+        self.failed, self.ran = False, []
+        # Plain attributes, not submodules: state_dict and .to() see the model once.
+        object.__setattr__(self, "eager", TorchEngine(model, precision))
+        object.__setattr__(self, "graph", None)
+
+    def _runner(self, height: int, width: int) -> Engine:
+        if self.failed or not self.low <= height * width <= self.high:
+            return self.eager
+        if self.graph is None:
+            try:
+                object.__setattr__(self, "graph", self.build())
+            except Exception as err:  # noqa: BLE001 - any failure of export or build: torch
+                self.failed = True
+                _note(f"{self.graph_engine} could not build the model ({_first_line(err)}): "
+                      "running torch")
+                return self.eager
+        return self.graph
 
     def forward(self, left: Tensor, right: Tensor) -> dict[str, Tensor]:
         """(B, 3, H, W) pair in [0, 1] -> the model's output dict, float32."""
-        height, width = left.shape[-2:]
-        if height * width <= self.limit:
-            return super().forward(left, right)
-        if not self.switched:
-            self.switched = True
-            _note(f"{height}x{width} is more than the {self.limit:,} pixels {self.engine} "
-                  "runs within torch's memory bound: running torch for such inputs")
-        return self.large(left, right)
+        runner = self._runner(*left.shape[-2:])
+        name = "torch" if runner is self.eager else self.graph_engine
+        if name not in self.ran:
+            self.ran.append(name)
+            self.engine = "+".join(self.ran)
+        return runner(left, right)
 
 
 def _onnxruntime_files(graph: bytes, precision: str, calibration: list,
@@ -617,27 +673,32 @@ def _to_cache(key: str, files: dict[str, bytes], engine: str, precision: str,
 def _auto(model: nn.Module, precision: str, example_shape: tuple[int, int],
           calibration: list | None, cache: bool) -> Engine:
     """`model` run by the engine :func:`choose_engine` picks, saying so on stderr where that
-    is a graph engine; torch, with a one-line note naming the failure, where its build fails
-    (int8, which torch does not run: a UsageError naming it)."""
+    is a graph engine: in fp32 an :class:`AutoEngine` (the graph engine in its band of input
+    sizes, built at the first input there; torch for the rest and where the build fails), in
+    int8, which torch does not run, the graph engine at every size (a failed build: a
+    UsageError naming it)."""
     engine, precision, why = choose_engine(model, precision)
     if engine == "torch":
         return TorchEngine(model, precision)
+    banded = precision in ENGINES["torch"]
+    when = "at the first such input" if banded else "now"
     key = _cache_key(model, engine, precision, example_shape, calibration) if cache else None
     place = engine_cache.cache_root()
     if key is not None and (place / key).is_dir():
         kept = f"its build is read from the engine cache {place}"
     elif key is not None:
-        kept = f"it is built once (about a minute) and kept in the engine cache {place}"
+        kept = f"it is built {when}, once (about a minute), and kept in the engine cache {place}"
     else:
-        kept = "it is built now (about a minute)"
-    _note(f"running {engine} {precision} (engine auto; {why}); {kept}; opt out: {OPT_OUT}")
-    try:
-        graph = compile_engine(model, engine, precision, example_shape, calibration, cache)
-    except Exception as err:  # noqa: BLE001 - any failure of export or build: run torch
-        if precision not in ENGINES["torch"]:
+        kept = f"it is built {when} (about a minute)"
+    if not banded:
+        _note(f"running {engine} {precision} (engine auto; {why}); {kept}; opt out: {OPT_OUT}")
+        try:
+            return compile_engine(model, engine, precision, example_shape, calibration, cache)
+        except Exception as err:  # noqa: BLE001 - any failure of export or build
             raise UsageError(f"engine {engine} could not build the model in {precision} "
                              f"({_first_line(err)}); try another engine (--engine)") from None
-        _note(f"{engine} could not build the model ({_first_line(err)}): running torch")
-        return TorchEngine(model, precision)
-    # int8, which torch does not run, stays on its graph engine at every size
-    return BoundedGraphEngine(graph) if precision in ENGINES["torch"] else graph
+    _note(f"running {engine} {precision} for inputs of {GRAPH_MIN_PIXELS:,}-"
+          f"{GRAPH_MAX_PIXELS:,} pixels and torch for the rest (engine auto; {why} there); "
+          f"{kept}; opt out: {OPT_OUT}")
+    return AutoEngine(model, engine, precision, lambda: compile_engine(
+        model, engine, precision, example_shape, calibration, cache))

@@ -12,6 +12,7 @@ run the same runtime code on a hand-made ONNX graph.
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import tempfile
 from pathlib import Path
@@ -134,13 +135,47 @@ def test_a_broken_engine_install_names_the_fix_before_exporting(monkeypatch):
         compile_engine(model, "onnxruntime")
 
 
-def test_the_compile_engine_is_torch_compile_of_the_fast_path():
+def test_the_compile_engine_compiles_dicc_stage_by_stage_and_other_networks_whole():
     # The compiled call itself is a slow test (inductor compiles for tens of seconds).
     model = dicc.build_model("dicc-norefine", max_disp=12)
     engine = dicc.compile_engine(model, "compile", "bf16")  # the package's facade
     assert isinstance(engine, CompiledEngine) and engine.precision == "bf16"
-    assert isinstance(engine.runner, torch._dynamo.eval_frame.OptimizedModule)
-    assert engine.runner._orig_mod is model and model.matching_mode == "chunked"
+    runner = engine.runner  # a copy: the user's model is not compiled
+    assert runner is not model and model.matching_mode == "chunked"
+    assert runner.matching_impl == "split" and "forward" not in vars(model.feature)
+    assert runner.state_dict().keys() == model.state_dict().keys()
+    assert all(torch.equal(value, model.state_dict()[key])
+               for key, value in runner.state_dict().items())
+    other = dicc.build_model("baseline3d", max_disp=12)
+    whole = dicc.compile_engine(other, "compile").runner
+    assert isinstance(whole, torch._dynamo.eval_frame.OptimizedModule)
+    assert whole._orig_mod is other
+
+
+@pytest.mark.slow
+def test_the_compile_engine_compiles_each_stage_once_per_size_not_per_chunk():
+    graphs = []
+
+    def backend(graph, inputs):  # counts what dynamo hands the compiler; runs it eagerly
+        graphs.append(graph)
+        return graph.forward
+
+    torch.manual_seed(0)
+    model = dicc.build_model("dicc", max_disp=60).eval()  # 20 shifts: chunks of 8, 8 and 4
+    pairs = {size: [torch.from_numpy(view) for view in calibration_pairs(*size, 60, 1)[0]]
+             for size in ((48, 96), (72, 120))}
+    eager = TorchEngine(copy.deepcopy(model))
+    engine = CompiledEngine(model, "fp32", backend=backend)
+    for size, pair in pairs.items():
+        out = eager(*pair)
+        before = len(graphs)
+        got = engine(*pair)
+        # Feature Net, Matching Net (every chunk), Refine Net: one graph each per size, or
+        # none where the first size's graph takes the new one dynamic.
+        assert len(graphs) - before <= 3, size
+        engine(*pair)
+        assert len(graphs) - before <= 3, size
+        assert (got["disp"] - out["disp"]).abs().max() < FP32_MAX
 
 
 def _tiny_graph(masked: bool = False) -> bytes:
