@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 
 from dicc.errors import UsageError
+from dicc.precisions import default_engine
 
 # The one spec grammar of --model (dicc.hub.resolve), for every command that takes one.
 MODEL_HELP = ("name[?opts] | path | pkg.mod:fn[?opts]: a shipped or registry name, a "
@@ -106,8 +107,8 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
         help="run the model by auto (default, or $DICC_ENGINE: the engine measured fastest "
         "and as accurate for this model, built once and cached, else torch; it says so on "
         "stderr), torch (inference mode, autocast), compile (torch.compile), onnxruntime or "
-        "openvino (the engines extra); without --engine and --precision, a model auto runs "
-        "by torch runs as loaded")
+        "openvino (the engines extra); given neither --engine nor --precision, a model for "
+        "which auto picks torch runs as loaded")
     parser.add_argument(
         "--precision", metavar="P",
         help="the engine's precision: fp32 (default), bf16 (torch, compile, openvino), "
@@ -119,8 +120,6 @@ def engine_options(args: argparse.Namespace) -> tuple[str | None, str | None]:
     ``--precision``: a missing ``--engine`` is ``$DICC_ENGINE``'s (default ``auto``); with
     neither flag, ``auto`` means its graph engine or the model as loaded, and
     ``DICC_ENGINE=torch`` the model as loaded."""
-    from dicc.hub.engines import default_engine  # imports torch: only the command that runs
-
     engine = args.engine or default_engine()
     if args.engine is None and args.precision is None and engine == "torch":
         return None, None

@@ -39,9 +39,10 @@ from dicc import __version__
 from dicc.errors import UsageError
 from dicc.files import atomic_write, jsonable, write_json
 from dicc.hub.contract import checked_max_disp
-from dicc.hub.engines import check_engine, compile_engine, default_engine
+from dicc.hub.engines import check_engine, compile_engine
 from dicc.hub.sources import build_from_factory, is_factory_spec, parse_factory_spec
 from dicc.models.registry import build_model, model_config, model_options, spec_of
+from dicc.precisions import default_engine
 
 FORMAT = "dicc-checkpoint/1"
 WEIGHTS_SUFFIX = ".safetensors"

@@ -35,6 +35,7 @@ from torch import nn
 import dicc.models
 from dicc import __version__
 from dicc.files import atomic_write
+from dicc.models.stereo import StereoModel
 
 ENTRY_FILE = "entry.json"
 
@@ -75,14 +76,13 @@ def engine_key(model: nn.Module, options: Mapping[str, Any], engine: str, precis
                recipe: Mapping[str, Any], packages: Iterable[str]) -> str | None:
     """The key (sha256 hex) of `model` built by `engine` in `precision`, with `options` (the
     config fields the engine sets on its copy) and `recipe` (JSON: the export's example size,
-    the calibration); None for a model without a dataclass config (a user's network), whose
+    the calibration); None for a network that is no project model (a user's), whose
     constructor options no key can see: such a model is built every time."""
-    config = getattr(model, "config", None)
-    if not dataclasses.is_dataclass(config) or isinstance(config, type):
+    if not isinstance(model, StereoModel):
         return None
     kind = type(model)
     head = {"class": f"{kind.__module__}.{kind.__qualname__}",
-            "config": {**dataclasses.asdict(config), **options}, "engine": engine,
+            "config": {**dataclasses.asdict(model.config), **options}, "engine": engine,
             "precision": precision, "recipe": recipe, "code": code_digest(),
             "versions": versions(packages)}
     digest = hashlib.sha256(json.dumps(head, sort_keys=True, default=str).encode())

@@ -28,7 +28,6 @@ import copy
 import dataclasses
 import hashlib
 import importlib.util
-import os
 import sys
 import tempfile
 import warnings
@@ -48,6 +47,7 @@ from dicc.hub.contract import StereoAdapter
 from dicc.models.dicc.model import DICC
 from dicc.models.registry import architecture_of
 from dicc.models.stereo import StereoModel
+from dicc.precisions import default_engine  # noqa: F401 - the engines' default, read here too
 from rdsgen import RDSParams, generate_frame
 
 # engine -> the precisions it runs, the first its default
@@ -84,7 +84,6 @@ GRAPH_MAX_PIXELS = 600_000
 # 540x960 (491k and 518k pixels), even at 384x960 (369k) and 320x512 (164k), 0.86x at 384x640
 # (246k) and 0.95x at 256x512 (131k): the graph engine pays only from about here.
 GRAPH_MIN_PIXELS = 400_000
-ENGINE_VARIABLE = "DICC_ENGINE"  # the default engine of the plain calls (default auto)
 OPT_OUT = "--engine torch or engine='torch'"
 
 
@@ -100,17 +99,6 @@ def check_engine(engine: str, precision: str) -> None:
         if importlib.util.find_spec(package) is None:
             raise UsageError(f"engine {engine} needs the Python package {package}, which is "
                              f"not installed: {INSTALL}")
-
-
-def default_engine() -> str:
-    """The engine of the calls that name none (``load_pretrained(name, precision=...)``,
-    ``dicc eval/predict`` without ``--engine``): ``$DICC_ENGINE``, default ``auto``; a
-    one-line UsageError for a value that is no engine."""
-    value = os.environ.get(ENGINE_VARIABLE, "").strip() or "auto"
-    if value not in ENGINES:
-        raise UsageError(f"{ENGINE_VARIABLE}={value!r} is not an engine: set it to one of "
-                         f"{', '.join(ENGINES)}, or unset it")
-    return value
 
 
 def _packages(engine: str, precision: str) -> tuple[str, ...]:
@@ -182,10 +170,9 @@ def fastest_options(model: nn.Module) -> nn.Module:
 def architecture(model: nn.Module) -> str | None:
     """The registry architecture of a project model (``dicc-lite``, ``dicc-unet``, ...), from
     its config; None for any other network."""
-    config = getattr(model, "config", None)
-    if not isinstance(model, StereoModel) or not dataclasses.is_dataclass(config):
+    if not isinstance(model, StereoModel):
         return None
-    options = dataclasses.asdict(config)
+    options = dataclasses.asdict(model.config)
     try:
         return architecture_of(options.pop("name"), options)
     except UsageError:
@@ -227,7 +214,8 @@ def _not_graph(model: nn.Module, precision: str, device: torch.device | str | No
         device = "cpu" if weights is None else weights.device
     if name is None:
         return "a network of your own (graph engines only for the measured project models)"
-    if weights is None or not hasattr(model, "checkpoint_info"):
+    # load_checkpoint's mark of a checkpoint's weights (fresh ones are not worth a build)
+    if weights is None or "checkpoint_info" not in vars(model):
         return f"{name} has no trained weights (only a checkpoint's are built once and kept)"
     if torch.device(device).type != "cpu":
         return f"it runs on {device} (graph engines run on the CPU)"
@@ -556,10 +544,9 @@ _GRAPH_OPTIONS = {"matching_mode": "chunked", "matching_impl": "split"}
 
 def _graph_options(model: nn.Module) -> dict[str, Any]:
     """The entries of :data:`_GRAPH_OPTIONS` that `model`'s config has."""
-    config = getattr(model, "config", None)
-    if not isinstance(model, StereoModel) or not dataclasses.is_dataclass(config):
+    if not isinstance(model, StereoModel):
         return {}
-    fields = {f.name for f in dataclasses.fields(config)}
+    fields = {f.name for f in dataclasses.fields(model.config)}
     return {key: value for key, value in _GRAPH_OPTIONS.items() if key in fields}
 
 

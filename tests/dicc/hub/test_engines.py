@@ -38,6 +38,7 @@ from dicc.hub.engines import (
     compile_engine,
 )
 from dicc.hub.resolve import resolve_model
+from dicc.precisions import ENGINE_NAMES
 
 FP32_MAX = 1e-3
 LOW_MEAN, LOW_MAX = {"bf16": 0.1, "int8": 0.25}, 3.0
@@ -122,6 +123,10 @@ def test_unknown_engines_precisions_and_missing_packages_are_one_line(monkeypatc
         check_engine("openvino", "int8")
     with pytest.raises(UsageError, match="sgbm has none: use --engine torch"):
         compile_engine(dicc.build_model("sgbm"), "onnxruntime")
+
+
+def test_the_torch_free_engine_names_are_the_engines():
+    assert tuple(engines.ENGINES) == ENGINE_NAMES  # dicc.precisions, for the command line
 
 
 def test_a_broken_engine_install_names_the_fix_before_exporting(monkeypatch):
