@@ -6,7 +6,8 @@
 
 Per model: the clean EPE and bad-3; per views (``both``, ``left``, ``right``,
 ``consistent``) the corrupted EPE averaged over every corruption and severity of the sweep,
-and the mCE against the sweep's reference; each attack's EPE; the output stability averaged
+and the mCE against the sweep's reference; each attack's EPE per views attacked (a table
+each); the output stability averaged
 over the corruptions on both views; the monocular-reliance index. Intervals are 95 %
 bootstrap intervals over frames: an average over cells is taken frame by frame first (each
 cell scores the same frames), then resampled over frames. A model in several files is taken
@@ -65,7 +66,7 @@ def model_rows(document: dict[str, Any], model: str) -> dict[str, str]:
         row[f"mCE, {views}"] = _text(_interval(mce))
     for cell in cells:
         if cell["kind"] == "attack":
-            name = f"{cell['attack']} EPE (eps {cell['eps_255']:g}/255)"
+            name = f"{cell['attack']} {cell['eps_255']:g}/255, {cell['views']}"
             row[name] = _text(_interval(cell["intervals"]["all"]["epe"]))
     both = [c for c in cells if c["kind"] == "corruption" and c["views"] == "both"]
     row["stability px, both"] = _text(frame_average(both, "stability"))
@@ -82,7 +83,9 @@ def not_run(document: dict[str, Any], model: str) -> list[str]:
     for c in document["cells"]:
         if c["model"] == model and c["status"] != "ok":
             what = c.get("attack") or c.get("corruption") or c["kind"]
-            lines.append(f"{model}, {c['kind']} {what}: {c['status']} ({c.get('reason', '')})")
+            views = f" on {c['views']}" if c.get("views") else ""
+            reason = f" ({c['reason']})" if c.get("reason") else ""
+            lines.append(f"{model}, {c['kind']} {what}{views}: {c['status']}{reason}")
     return lines
 
 
@@ -111,8 +114,11 @@ def main(argv: list[str] | None = None) -> int:
                 notes += not_run(document, model)
     columns = list(dict.fromkeys(key for row in rows for key in row))
     corruption = [c for c in columns if c.startswith(("model", "clean", "corrupted", "mCE"))]
-    rest = ["model", *[c for c in columns if c not in corruption]]
-    print(markdown(rows, corruption), markdown(rows, rest), sep="\n\n")
+    tables = [corruption]
+    for views in VIEWS:  # the attacks' EPE, a table per views attacked
+        tables.append(["model", *[c for c in columns if c.endswith(f"/255, {views}")]])
+    tables.append(["model", *[c for c in columns if c not in corruption and "/255, " not in c]])
+    print("\n\n".join(markdown(rows, table) for table in tables if len(table) > 1))
     if notes:
         print("\nCells without values:\n" + "\n".join(f"- {line}" for line in notes[:40]))
     return 0

@@ -415,7 +415,10 @@ class AutoEngine(Engine):
             return self.eager
         if self.graph is None:
             try:
-                object.__setattr__(self, "graph", self.build())
+                # The first input may come inside a caller's inference mode (dicc eval's),
+                # where the export's copy of the model would be made of inference tensors.
+                with torch.inference_mode(False):
+                    object.__setattr__(self, "graph", self.build())
             except Exception as err:  # noqa: BLE001 - any failure of export or build: torch
                 self.failed = True
                 _note(f"{self.graph_engine} could not build the model ({_first_line(err)}): "

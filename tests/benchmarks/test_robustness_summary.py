@@ -48,9 +48,9 @@ def test_a_row_per_model_with_every_figure_and_the_cells_without_values(tmp_path
     assert summary.main([str(path)]) == 0
     out = capsys.readouterr().out
     assert "| net | 1.00 [0.90, 1.10] |" in out
-    assert "pgd EPE (eps 8/255)" in out and "9.00" in out
+    assert "| model | pgd 8/255, both |" in out and "9.00" in out
     assert "0.80 [0.70, 0.90]" in out  # mCE, both
-    assert "net, corruption fog: failed" in out
+    assert "net, corruption fog on left: failed" in out
     row = summary.model_rows(document(), "net")
     assert row["corrupted EPE, left"] == "–" and row["mCE, left"] == "–"
 

@@ -190,9 +190,10 @@ def test_every_model_folder_declares_its_registry_names(folder):
     assert package.MODELS, f"dicc/models/{folder}/__init__.py declares no MODELS"
 
 
-# dicc.evaluation's subpackages by concern: each may import these beside itself.
+# dicc.evaluation's subpackages by concern: each may import these beside itself. The report
+# composes the others (its verdict section reads the suites' figures and verdicts).
 EVALUATION_IMPORTS = {"scoring": set(), "robustness": {"scoring"}, "suites": {"scoring"},
-                      "report": {"scoring", "robustness"}}
+                      "report": {"scoring", "robustness", "suites"}}
 
 
 def test_evaluation_subpackages_import_only_what_they_build_on():

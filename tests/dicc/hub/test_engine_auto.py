@@ -16,7 +16,7 @@ import dicc
 from dicc.cli import main
 from dicc.errors import UsageError
 from dicc.hub import engines
-from dicc.hub.engines import GraphEngine, TorchEngine, choose_engine, default_engine
+from dicc.hub.engines import AutoEngine, TorchEngine, choose_engine, default_engine
 from dicc.hub.resolve import resolve_model
 
 
@@ -69,18 +69,30 @@ def test_dicc_engine_sets_the_default_and_a_wrong_value_is_one_line(monkeypatch,
     assert err.count("\n") == 1 and "DICC_ENGINE='tensorrt' is not an engine" in err
 
 
-def test_load_pretrained_runs_the_fastest_engine_and_says_so(auto, exports, capsys,
+@pytest.fixture
+def every_size(monkeypatch) -> None:
+    """auto's graph engine band opened to the tests' small pairs."""
+    monkeypatch.setattr(engines, "GRAPH_MIN_PIXELS", 0)
+
+
+def test_load_pretrained_runs_the_fastest_engine_and_says_so(auto, exports, every_size, capsys,
                                                              monkeypatch):
     model = dicc.load_pretrained("dicc-rds-random", precision="fp32")
-    assert isinstance(model, GraphEngine) and (model.engine, model.precision) == (
+    assert isinstance(model, AutoEngine) and (model.engine, model.precision) == (
         "onnxruntime", "fp32")
+    assert not exports  # built at the first input it runs
     assert model(*_pair())["disp"].shape == (1, 48, 96) and len(exports) == 1
+    model(*_pair())
+    assert len(exports) == 1 and model.engine == "onnxruntime"
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("dicc: running onnxruntime fp32 (engine "
-                                                   "auto; dicc-lite fp32: measured faster")
-    assert "built once (about a minute)" in err and "--engine torch or engine='torch'" in err
+    assert err.count("\n") == 1 and err.startswith(
+        "dicc: running onnxruntime fp32 for inputs of 0-600,000 pixels and torch for the rest "
+        "(engine auto; dicc-lite fp32: measured faster")
+    assert "built at the first such input, once (about a minute)" in err
+    assert "--engine torch or engine='torch'" in err
     monkeypatch.setattr(engines, "export_graph", lambda *a, **k: pytest.fail("exported"))
     again = dicc.load_pretrained("dicc-rds-random", precision="fp32")
+    again(*_pair())
     assert again.engine == "onnxruntime" and "read from the engine cache" in \
         capsys.readouterr().err
     plain = dicc.load_pretrained("dicc-rds-random", precision="fp32", engine="torch")
@@ -88,20 +100,20 @@ def test_load_pretrained_runs_the_fastest_engine_and_says_so(auto, exports, caps
     assert type(dicc.load_pretrained("dicc-rds-random")).__name__ == "DICC"  # unchanged
 
 
-def test_inputs_above_the_memory_bound_run_torch(auto, exports, capsys):
+def test_inputs_outside_the_measured_band_run_torch_and_build_nothing(auto, exports, capsys):
     model = dicc.load_pretrained("dicc-rds-random", precision="fp32")
-    assert model.limit == engines.GRAPH_MAX_PIXELS
+    assert (model.low, model.high) == (engines.GRAPH_MIN_PIXELS, engines.GRAPH_MAX_PIXELS)
     left, right = _pair()
-    graph = model(left, right)["disp"]
-    model.limit = 48 * 96 - 1  # this pair is one pixel too many
-    capsys.readouterr()
-    large = [model(left, right)["disp"] for _ in range(2)]
     expected = dicc.load_pretrained("dicc-rds-random", precision="fp32", engine="torch")
-    assert torch.equal(large[0], expected(left, right)["disp"])
-    assert not torch.equal(large[0], graph)  # the stand-in graph computes something else
-    err = capsys.readouterr().err
-    assert err == ("dicc: 48x96 is more than the 4,607 pixels onnxruntime runs within "
-                   "torch's memory bound: running torch for such inputs\n")
+    small = model(left, right)["disp"]  # 4,608 pixels: below the band
+    assert torch.equal(small, expected(left, right)["disp"]) and not exports
+    assert model.engine == "torch"  # what ran
+    model.low = 0
+    graph = model(left, right)["disp"]
+    assert len(exports) == 1 and not torch.equal(graph, small)  # the stand-in graph differs
+    assert model.engine == "torch+onnxruntime"
+    model.high = 48 * 96 - 1  # this pair is one pixel too many: above the memory bound
+    assert torch.equal(model(left, right)["disp"], small) and len(exports) == 1
 
 
 def test_int8_reaches_openvino_and_bf16_torch(auto, exports, capsys):
@@ -118,8 +130,11 @@ def test_a_failed_build_runs_torch_with_a_note_naming_the_failure(auto, monkeypa
         raise RuntimeError("Failed to export the model\nwith many lines of trace")
 
     monkeypatch.setattr(engines, "export_graph", broken)
+    monkeypatch.setattr(engines, "GRAPH_MIN_PIXELS", 0)
     model = dicc.load_pretrained("dicc-rds-random", precision="fp32")
-    assert isinstance(model, TorchEngine) and model(*_pair())["disp"].shape == (1, 48, 96)
+    for _ in range(2):  # the build is tried once
+        assert model(*_pair())["disp"].shape == (1, 48, 96)
+    assert model.engine == "torch"
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 2 and lines[1] == ("dicc: onnxruntime could not build the model "
                                             "(RuntimeError: Failed to export the model): "
@@ -138,7 +153,7 @@ def test_the_default_call_of_eval_and_predict_is_auto(auto, exports, monkeypatch
     assert resolve_model("sgbm", engine="auto").engine is None
 
 
-def test_dicc_eval_records_the_engine_that_ran(auto, exports, make_rds, tmp_path,
+def test_dicc_eval_records_the_engine_that_ran(auto, exports, every_size, make_rds, tmp_path,
                                               monkeypatch, capsys):
     data = make_rds(tmp_path / "rds.h5")
     argv = ["eval", "--model", "dicc-rds-random", "--data", str(data), "--limit", "1",
@@ -146,7 +161,7 @@ def test_dicc_eval_records_the_engine_that_ran(auto, exports, make_rds, tmp_path
     assert main(argv) == 0
     record = json.loads((tmp_path / "auto.json").read_text())["model"]
     assert (record["engine"], record["precision"]) == ("onnxruntime", "fp32")
-    assert "dicc: running onnxruntime fp32 (engine auto" in capsys.readouterr().err
+    assert "dicc: running onnxruntime fp32 for inputs of" in capsys.readouterr().err
     monkeypatch.setenv("DICC_ENGINE", "torch")
     assert main([*argv[:-1], str(tmp_path / "torch.json")]) == 0
     record = json.loads((tmp_path / "torch.json").read_text())["model"]
