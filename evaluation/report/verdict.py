@@ -467,15 +467,20 @@ def table_section(plan: Plan, scores: dict[tuple[str, str], dict[str, Any]]) -> 
         "(value [low, high]). A figure that could not be measured says NOT TESTED and why. "
         "The table states numbers; which network matches is read from them."))
     section.add(Paragraph(" ".join(f"**{c.heading}**: {c.describe(plan)}" for c in COLUMNS)))
-    body = []
+    body, failures = [], []
     for entry in plan.available:
         row = scores.get((entry.spec, KEY)) or {}
+        if row.get("failed"):  # its code failed: said once, under the table, not per cell
+            failures.append(f"{entry.shown}: its code failed: {row['failed']}.")
+            body.append([entry.shown, *(["failed"] * len(COLUMNS))])
+            continue
         stored = {**row.get("figures", {}), **row.get("runtime", {})}
         body.append([entry.shown, *(Figure.from_dict(stored[c.heading]).cell() if c.heading
                                     in stored else f"{NOT_TESTED}: not measured"
                                     for c in COLUMNS)])
-    return section.add(Table(["model", *(c.heading for c in COLUMNS)], body,
-                             caption="The verdict: which networks match"))
+    section.add(Table(["model", *(c.heading for c in COLUMNS)], body,
+                      caption="The verdict: which networks match"))
+    return section.add(Paragraph(" ".join(failures))) if failures else section
 
 
 def render(plan: Plan, scorer: Scorer) -> Section:

@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from dicc.cli import main
+from dicc.evaluation.report.verdict import KEY as VERDICT
 from dicc.hub.checkpoint import Factory, save_checkpoint
 from rdsgen import RDSParams
 
@@ -67,7 +68,9 @@ def ran(report):
 
 
 def _scores(ran, spec: str) -> list[dict]:
-    return [s for s in ran["json"]["scores"] if s["model_spec"] == spec]
+    """The scored cells of model `spec` (not its row of the verdict, which scores no frames)."""
+    return [s for s in ran["json"]["scores"] if s["model_spec"] == spec
+            and s.get("domain_key") != VERDICT]
 
 
 def _table(markdown: str, header: str) -> dict[str, list[str]]:
