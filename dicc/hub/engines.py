@@ -82,8 +82,10 @@ GRAPH_MAX_PIXELS = 600_000
 # ... and below this many: ONNX Runtime fp32 against the torch engine, same run (dicc bench,
 # dicc-rds-random, 2 threads, docs/benchmarks.md): 1.20x and 1.25x faster at 384x1280 and
 # 540x960 (491k and 518k pixels), even at 384x960 (369k) and 320x512 (164k), 0.86x at 384x640
-# (246k) and 0.95x at 256x512 (131k): the graph engine pays only from about here.
-GRAPH_MIN_PIXELS = 400_000
+# (246k) and 0.95x at 256x512 (131k): the graph engine pays only between 369k and 491k, and
+# its first build (about a minute) only above; Motorcycle (741x500, 370k, padded to the net's
+# multiple) stays on torch.
+GRAPH_MIN_PIXELS = 450_000
 OPT_OUT = "--engine torch or engine='torch'"
 
 
