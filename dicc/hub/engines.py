@@ -580,21 +580,32 @@ def _declared(model: nn.Module) -> StereoAdapter:
 
 def compile_engine(model: nn.Module, engine: str = "torch", precision: str = "fp32",
                    example_shape: tuple[int, int] = (96, 192),
-                   calibration: list | None = None, cache: bool = True) -> Engine:
+                   calibration: list | None = None, cache: bool = True, *,
+                   choice: tuple[str, str, str] | None = None) -> Engine:
     """`model` (a project stereo model or any torch network with the output dict) run by
     `engine` in `precision`; ``example_shape`` (H, W pixels) is the export's example and the
     int8 calibration size, ``calibration`` overrides the calibration pairs (float32
     (1, 3, H, W) arrays, :func:`calibration_pairs`). ``torch`` and ``compile`` change `model`
     in place (:func:`fastest_options`); the graph engines export a copy, and with `cache`
     keep what they build in the engine cache (:mod:`dicc.hub.engine_cache`) and take it from
-    there the next time. ``auto``: the engine :func:`choose_engine` picks."""
+    there the next time. ``auto``: the engine :func:`choose_engine` picks (``choice``: its
+    answer for `model` in `precision`, where the caller has asked it already)."""
     check_engine(engine, precision)
     if engine == "auto":
-        return _auto(model, precision, example_shape, calibration, cache)
+        return _auto(model, precision, example_shape, calibration, cache,
+                     choice or choose_engine(model, precision))
     if engine == "torch":
         return TorchEngine(model, precision)
     if engine == "compile":
         return CompiledEngine(model, precision)
+    _check_graph(model, engine, precision)
+    key = _cache_key(model, engine, precision, example_shape, calibration) if cache else None
+    return _graph_engine(model, engine, precision, example_shape, calibration, key)
+
+
+def _check_graph(model: nn.Module, engine: str, precision: str) -> None:
+    """UsageError (one line) where graph `engine` cannot export `model` in `precision`: a
+    network without weights, or a package of the engine that cannot be imported."""
     declared = _declared(model)
     if declared.cpu_only or not any(True for _ in model.parameters()):
         name = model.config.name if isinstance(model, StereoModel) else type(model).__name__
@@ -602,7 +613,13 @@ def compile_engine(model: nn.Module, engine: str = "torch", precision: str = "fp
                          "none: use --engine torch")
     for package in _packages(engine, precision):
         _optional(package)  # a broken install fails here, before the minutes of exporting
-    key = _cache_key(model, engine, precision, example_shape, calibration) if cache else None
+
+
+def _graph_engine(model: nn.Module, engine: str, precision: str, example_shape: tuple[int, int],
+                  calibration: list | None, key: str | None) -> GraphEngine:
+    """`model` run by graph `engine` (checked by :func:`_check_graph`): the engine cache's
+    entry `key` where there is one, else exported and built, and kept under `key` (None: not
+    kept, :func:`_cache_key`)."""
     if key is not None and (cached := _from_cache(model, engine, precision, key)) is not None:
         return cached
     source = fastest_options(copy.deepcopy(model)).float()
@@ -616,7 +633,7 @@ def compile_engine(model: nn.Module, engine: str = "torch", precision: str = "fp
     keys = tuple(first) if isinstance(first, dict) else ("disp",)
     graph = fold_weights(export_graph(source, keys, example).model_proto)
     if calibration is None and precision == "int8":
-        calibration = calibration_pairs(height, width, declared.max_disp or 48)
+        calibration = calibration_pairs(height, width, _declared(model).max_disp or 48)
     files, runner = _RUNTIMES[engine]
     with tempfile.TemporaryDirectory(prefix="dicc-engine-") as scratch:
         made = files(graph, precision, calibration or [], Path(scratch))
@@ -663,13 +680,13 @@ def _to_cache(key: str, files: dict[str, bytes], engine: str, precision: str,
 
 
 def _auto(model: nn.Module, precision: str, example_shape: tuple[int, int],
-          calibration: list | None, cache: bool) -> Engine:
-    """`model` run by the engine :func:`choose_engine` picks, saying so on stderr where that
-    is a graph engine: in fp32 an :class:`AutoEngine` (the graph engine in its band of input
-    sizes, built at the first input there; torch for the rest and where the build fails), in
-    int8, which torch does not run, the graph engine at every size (a failed build: a
-    UsageError naming it)."""
-    engine, precision, why = choose_engine(model, precision)
+          calibration: list | None, cache: bool, choice: tuple[str, str, str]) -> Engine:
+    """`model` run by the engine :func:`choose_engine` picks (its answer `choice`), saying so
+    on stderr where that is a graph engine: in fp32 an :class:`AutoEngine` (the graph engine
+    in its band of input sizes, built at the first input there; torch for the rest and where
+    the build fails), in int8, which torch does not run, the graph engine at every size (a
+    failed build: a UsageError naming it)."""
+    engine, precision, why = choice
     if engine == "torch":
         return TorchEngine(model, precision)
     banded = precision in ENGINES["torch"]
@@ -682,15 +699,20 @@ def _auto(model: nn.Module, precision: str, example_shape: tuple[int, int],
         kept = f"it is built {when}, once (about a minute), and kept in the engine cache {place}"
     else:
         kept = f"it is built {when} (about a minute)"
+
+    def build() -> Engine:
+        # The key worded the note above: the hash over every weight is not taken twice.
+        _check_graph(model, engine, precision)
+        return _graph_engine(model, engine, precision, example_shape, calibration, key)
+
     if not banded:
         _note(f"running {engine} {precision} (engine auto; {why}); {kept}; opt out: {OPT_OUT}")
         try:
-            return compile_engine(model, engine, precision, example_shape, calibration, cache)
+            return build()
         except Exception as err:  # noqa: BLE001 - any failure of export or build
             raise UsageError(f"engine {engine} could not build the model in {precision} "
                              f"({_first_line(err)}); try another engine (--engine)") from None
     _note(f"running {engine} {precision} for inputs of {GRAPH_MIN_PIXELS:,}-"
           f"{GRAPH_MAX_PIXELS:,} pixels and torch for the rest (engine auto; {why} there); "
           f"{kept}; opt out: {OPT_OUT}")
-    return AutoEngine(model, engine, precision, lambda: compile_engine(
-        model, engine, precision, example_shape, calibration, cache))
+    return AutoEngine(model, engine, precision, build)

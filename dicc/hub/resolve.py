@@ -244,9 +244,10 @@ def _with_engine(loaded: LoadedModel, engine: str, precision: str,
     """``loaded`` run by ``engine`` in ``precision``, each range it is made at (its range open
     where ``loaded``'s is); ``graph_only``: where ``auto`` picks torch, the model as loaded."""
     def engined(inner: Built) -> Built:
-        if graph_only and choose_engine(inner.model, precision)[0] == "torch":
+        choice = choose_engine(inner.model, precision) if graph_only else None
+        if choice is not None and choice[0] == "torch":
             return inner
-        runner = compile_engine(inner.model, engine, precision)
+        runner = compile_engine(inner.model, engine, precision, choice=choice)
         adapter = StereoAdapter(runner, inner.adapter.label, inner.capabilities.max_disp,
                                 inner.adapter.sign).to(loaded.device).eval()
         return Built(runner, adapter, adapter.capabilities(inner.capabilities.outputs),
