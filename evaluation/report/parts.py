@@ -17,7 +17,13 @@ from typing import Any
 
 from dicc.errors import UsageError
 from dicc.evaluation.report.models import Entry
-from dicc.evaluation.scoring.shards import Shard, check_parts, manifest, read_part
+from dicc.evaluation.scoring.shards import (
+    Shard,
+    check_parts,
+    manifest,
+    read_part,
+    scored_settings,
+)
 from dicc.files import jsonable, write_json
 
 PART_FILE = "part.json"
@@ -29,10 +35,12 @@ Cell = tuple[str, str]  # (model spec, measure key)
 def settings(config: Any, entries: list[Entry]) -> dict[str, Any]:
     """What decides a part's numbers: the config but :data:`UNSCORED`, and which weights each
     model loaded (its checkpoint's id; its config for a model without one)."""
-    kept = {k: v for k, v in dataclasses.asdict(config).items() if k not in UNSCORED}
-    kept["weights"] = {e.spec: None if e.loaded is None else
-                       (e.loaded.checkpoint or {}).get("id") or e.loaded.config for e in entries}
-    return jsonable(kept)  # as a part's file holds it, so that the two compare
+    kept = scored_settings(config, UNSCORED)
+    # as a part's file holds them, so that the two compare
+    kept["weights"] = jsonable({e.spec: None if e.loaded is None else
+                                (e.loaded.checkpoint or {}).get("id") or e.loaded.config
+                                for e in entries})
+    return kept
 
 
 def write_part(out: Path, shard: Shard, config: Any, entries: list[Entry],

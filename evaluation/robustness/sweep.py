@@ -66,7 +66,7 @@ from dicc.evaluation.robustness.corruptions import (
 )
 from dicc.evaluation.scoring.metrics import NONFINITE, nonfinite_warning
 from dicc.evaluation.scoring.runner import check_output, environment, evaluate, open_dataset
-from dicc.evaluation.scoring.shards import Shard, manifest, parse_shard
+from dicc.evaluation.scoring.shards import Shard, manifest, parse_shard, scored_settings
 from dicc.evaluation.scoring.statistics import Interval
 from dicc.files import atomic_write, jsonable, refuse_onto_inputs, write_json
 from dicc.hub.checkpoint import model_files
@@ -348,8 +348,7 @@ def corruption_seconds(dataset: StereoDataset, config: RobustnessConfig) -> dict
 
 def settings(config: RobustnessConfig) -> dict[str, Any]:
     """The settings that decide what a sweep measures, as its JSON holds them."""
-    return {key: value for key, value in jsonable(asdict(config)).items()
-            if key not in RUN_ONLY}
+    return scored_settings(config, RUN_ONLY)
 
 
 def resumed(config: RobustnessConfig, json_path: Path) -> dict[tuple[str, str], dict[str, Any]]:

@@ -56,7 +56,13 @@ from dicc.evaluation.scoring.metrics import (
 )
 from dicc.evaluation.scoring.overlap import shared_frames_warning
 from dicc.evaluation.scoring.photometric import NO_PIXELS, Reprojection, reprojection
-from dicc.evaluation.scoring.shards import check_parts, manifest, parse_shard, read_part
+from dicc.evaluation.scoring.shards import (
+    check_parts,
+    manifest,
+    parse_shard,
+    read_part,
+    scored_settings,
+)
 from dicc.files import check_target, refuse_onto_inputs, write_json
 from dicc.hub.checkpoint import model_files
 from dicc.hub.contract import Capabilities, max_entropy
@@ -529,7 +535,7 @@ def _run_eval(config: EvalConfig, progress: bool) -> EvalResult:
     }
     result.environment = {**environment(loaded.device), "eval_config": asdict(config)}
     if shard is not None:
-        settings = {key: value for key, value in asdict(config).items() if key not in UNSCORED}
+        settings = scored_settings(config, UNSCORED)
         settings["model"] = {"config": loaded.config,
                              "checkpoint": (loaded.checkpoint or {}).get("id")}
         settings["dataset"] = {**result.dataset, "evaluated": None}

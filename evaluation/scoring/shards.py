@@ -18,7 +18,7 @@ import functools
 import hashlib
 import json
 import typing
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -30,6 +30,7 @@ import rdsgen
 import rdsgen.io
 from dicc import __version__
 from dicc.errors import UsageError
+from dicc.files import jsonable
 
 FORMAT = "dicc-shard/1"
 T = TypeVar("T")
@@ -81,6 +82,14 @@ def manifest(command: str, shard: Shard, settings: dict[str, Any]) -> dict[str, 
     that decide its numbers."""
     return {"format": FORMAT, "command": command, "part": [shard.index, shard.count],
             "settings": settings, "code": code_digest(), "dicc_version": __version__}
+
+
+def scored_settings(config: Any, run_only: Collection[str]) -> dict[str, Any]:
+    """The fields of dataclass ``config`` but ``run_only`` (those that say where things go or
+    how fast, not what is scored), as a part's JSON holds them: the settings that its
+    manifest carries and that a merge or a resume compares."""
+    return {key: value for key, value in jsonable(dataclasses.asdict(config)).items()
+            if key not in run_only}
 
 
 def read_part(path: str | Path) -> dict[str, Any]:
