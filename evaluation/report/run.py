@@ -44,6 +44,7 @@ from dicc.evaluation.report import render as report_render
 from dicc.evaluation.report import sections as report_sections
 from dicc.evaluation.report import targets as report_targets
 from dicc.evaluation.report import verdict as report_verdict
+from dicc.evaluation.report import verdict_figures as report_verdict_figures
 from dicc.evaluation.report.cells import first_frames
 from dicc.evaluation.report.domains import (
     MAX_SWEEP_POINTS,
@@ -206,7 +207,7 @@ class ReportConfig:
         if 0 < self.verdict_frames < MIN_FRAMES:
             raise UsageError(f"--verdict-frames {self.verdict_frames}: at least {MIN_FRAMES} "
                              "frames are needed for an interval over frames (0: no verdict)")
-        report_verdict.read_robustness(self.robustness)
+        report_verdict_figures.read_robustness(self.robustness)
         checked_timeout(self.model_timeout)
         if self.shard is not None:
             parse_shard(self.shard)

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from dicc.cli import main
-from dicc.evaluation.report import reliance, verdict
+from dicc.evaluation.report import reliance, verdict, verdict_figures
 from dicc.evaluation.report import run as report_run
 from dicc.evaluation.report.models import build_entries
 from dicc.evaluation.report.render import Table
@@ -59,9 +59,9 @@ def rendered(sweep, tmp_path_factory):
                                    for row in table.rows}
 
 
-def _figure(scorer, spec: str, column: str) -> verdict.Figure:
+def _figure(scorer, spec: str, column: str) -> verdict_figures.Figure:
     row = scorer.scores[(spec, verdict.KEY)]
-    return verdict.Figure.from_dict({**row["figures"], **row["runtime"]}[column])
+    return verdict_figures.Figure.from_dict({**row["figures"], **row["runtime"]}[column])
 
 
 def test_one_row_per_model_with_every_column_and_intervals(rendered):
@@ -131,23 +131,24 @@ def test_the_markdown_carries_the_table_and_the_command(rendered):
 def test_the_quick_report_leaves_the_flops_out(rendered):
     plan, scorer, _, _ = rendered
     quick = dataclasses.replace(plan, config=dataclasses.replace(plan.config, gflops=False))
-    ctx = verdict.Context(quick, scorer, [], None)
+    ctx = verdict_figures.Context(quick, scorer, [], None)
     assert not ReportConfig.preset(True).gflops
     assert verdict.COLUMNS[1].figure(ctx, plan.available[0]).reason.startswith("left out")
 
 
 def test_the_cost_layer_verdicts_come_from_the_invariance_suite():
     config = ReportConfig.preset(True, invariance_examples=1, seed=3)
-    found = verdict.invariance_verdicts("ssd", config)
+    found = verdict_figures.invariance_verdicts("ssd", config)
     assert [v.property for v in found] == list(INVARIANCE.properties)
     assert all(v.verdict == PASS for v in found)
-    assert verdict.invariance_figure(found).text == f"PASS: {', '.join(INVARIANCE.properties)}"
-    assert verdict.invariance_figure("no run").reason == "no run"
+    assert verdict_figures.invariance_figure(found).text == \
+        f"PASS: {', '.join(INVARIANCE.properties)}"
+    assert verdict_figures.invariance_figure("no run").reason == "no run"
 
 
 def test_matching_figures_need_frames_the_network_can_take():
     frames = make_frames(FrameOptions(seed=1, frames=5))
-    figures = verdict.matching_figures("cannot run on 64x128 frames: too small", frames)
+    figures = verdict_figures.matching_figures("cannot run on 64x128 frames: too small", frames)
     assert {f.reason for f in figures.values()} == {"cannot run on 64x128 frames: too small"}
 
 
