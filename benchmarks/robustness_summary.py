@@ -29,12 +29,6 @@ from dicc.evaluation.scoring.statistics import Interval, mean_interval
 VIEWS = ("both", "left", "right", "consistent")
 
 
-def _interval(entry: dict[str, Any] | None) -> Interval | None:
-    if not entry or entry.get("estimate") is None:
-        return None
-    return Interval(entry["estimate"], entry["low"], entry["high"], entry["frames"])
-
-
 def _text(interval: Interval | None, digits: int = 2) -> str:
     return "–" if interval is None else interval.text(digits)
 
@@ -56,24 +50,24 @@ def model_rows(document: dict[str, Any], model: str) -> dict[str, str]:
     clean = next((c for c in cells if c["kind"] == "clean"), None)
     row = {"model": model}
     if clean:
-        row["clean EPE"] = _text(_interval(clean["intervals"]["all"]["epe"]))
-        row["clean bad-3 %"] = _text(_interval(clean["intervals"]["all"]["bad_3"]), 1)
+        row["clean EPE"] = _text(Interval.from_json(clean["intervals"]["all"]["epe"]))
+        row["clean bad-3 %"] = _text(Interval.from_json(clean["intervals"]["all"]["bad_3"]), 1)
     for views in VIEWS:
         corrupted = [c for c in cells if c["kind"] == "corruption" and c["views"] == views]
         row[f"corrupted EPE, {views}"] = _text(frame_average(corrupted, "epe"))
         mce = next((e for e in document.get("mce", []) if e["model"] == model
                     and e["views"] == views and e["metric"] == "mce_epe"), None)
-        row[f"mCE, {views}"] = _text(_interval(mce))
+        row[f"mCE, {views}"] = _text(Interval.from_json(mce))
     for cell in cells:
         if cell["kind"] == "attack":
             name = f"{cell['attack']} {cell['eps_255']:g}/255, {cell['views']}"
-            row[name] = _text(_interval(cell["intervals"]["all"]["epe"]))
+            row[name] = _text(Interval.from_json(cell["intervals"]["all"]["epe"]))
     both = [c for c in cells if c["kind"] == "corruption" and c["views"] == "both"]
     row["stability px, both"] = _text(frame_average(both, "stability"))
     cue = next((c for c in cells if c["kind"] == "cue"), None)
     if cue:
         row["monocular reliance"] = _text(
-            _interval(cue["intervals"]["all"]["monocular_reliance"]))
+            Interval.from_json(cue["intervals"]["all"]["monocular_reliance"]))
     return row
 
 

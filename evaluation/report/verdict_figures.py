@@ -35,7 +35,7 @@ from dicc.evaluation.report import reliance as report_reliance
 from dicc.evaluation.report.cells import interval, runtime
 from dicc.evaluation.report.models import Entry
 from dicc.evaluation.scoring import flops
-from dicc.evaluation.scoring.statistics import Interval, compare
+from dicc.evaluation.scoring.statistics import NO_VALUE, Interval, compare
 from dicc.evaluation.suites.certificate import FAIL, NOT_TESTED, PASS, Verdict
 from dicc.evaluation.suites.matching_figures import (
     bad3,
@@ -289,12 +289,6 @@ def _robustness_model(ctx: Context, entry: Entry) -> dict[str, Any] | Figure:
     return found
 
 
-def _fields(entry: dict[str, Any]) -> Interval:
-    """An mCE entry's or a cell's interval fields (NaN where the JSON holds null)."""
-    return Interval(*(math.nan if entry[k] is None else entry[k]
-                      for k in ("estimate", "low", "high", "frames")))
-
-
 def mce(ctx: Context, entry: Entry) -> Figure:
     """The robustness JSON's mCE of the EPE against its reference, per views."""
     model = _robustness_model(ctx, entry)
@@ -308,12 +302,13 @@ def mce(ctx: Context, entry: Entry) -> Figure:
                         else "the sweep ran no corruptions against a reference"
                         if reference == "none" or not ctx.robustness["config"].get("corruptions")
                         else "no mCE: a corruption cell failed or did not run")
-    texts = [f"{e['views']} {_fields(e).text(2)}" for e in mine if math.isfinite(
-        _fields(e).estimate)]
+    values = [(e["views"], Interval.from_json(e) or NO_VALUE) for e in mine]
+    texts = [f"{views} {value.text(2)}" for views, value in values
+             if math.isfinite(value.estimate)]
     if not texts:
         return untested(mine[0].get("reason") or "no finite value")
     partial = f" ({mine[0]['reason']})" if mine[0].get("reason") else ""  # of the common ones
-    return Figure(f"vs {reference}: " + ", ".join(texts) + partial, interval=_fields(mine[0]))
+    return Figure(f"vs {reference}: " + ", ".join(texts) + partial, interval=values[0][1])
 
 
 def attacks(ctx: Context, entry: Entry) -> Figure:
@@ -333,7 +328,8 @@ def attacks(ctx: Context, entry: Entry) -> Figure:
     views = "both" if any(c["views"] == "both" for c in done if c["eps_255"] == top) \
         else next(c["views"] for c in done if c["eps_255"] == top)
     chosen = [c for c in done if c["eps_255"] == top and c["views"] == views]
-    values = [(c["attack"], _fields(c["intervals"]["all"]["epe"])) for c in chosen]
+    values = [(c["attack"], Interval.from_json(c["intervals"]["all"]["epe"]) or NO_VALUE)
+              for c in chosen]
     return Figure(f"eps {top:g}/255, {views}: " + ", ".join(
         f"{name} {value.text(2)}" for name, value in values), interval=values[0][1])
 

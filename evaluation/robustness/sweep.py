@@ -67,7 +67,7 @@ from dicc.evaluation.robustness.corruptions import (
 from dicc.evaluation.scoring.metrics import NONFINITE, nonfinite_warning
 from dicc.evaluation.scoring.runner import check_output, environment, evaluate, open_dataset
 from dicc.evaluation.scoring.shards import Shard, manifest, parse_shard, scored_settings
-from dicc.evaluation.scoring.statistics import Interval
+from dicc.evaluation.scoring.statistics import NO_VALUE, Interval
 from dicc.files import atomic_write, jsonable, refuse_onto_inputs, write_json
 from dicc.hub.checkpoint import model_files
 from dicc.hub.resolve import LoadedModel, resolve_model
@@ -660,7 +660,7 @@ def summary(document: dict[str, Any]) -> str:
             parts.append(f"mCE (EPE) vs {document['config']['reference']}"
                          + (f" {mce[0]['reason']}" if mce[0].get("reason") else "") + ": "
                          + ", ".join(f"{entry['views']} "
-                                     f"{Interval(**_interval_fields(entry)).text(2)}"
+                                     f"{(Interval.from_json(entry) or NO_VALUE).text(2)}"
                                      for entry in mce))
         if model["attackable"] is False and any(
                 c["model"] == spec and c["kind"] == "attack" for c in document["cells"]):
@@ -675,7 +675,7 @@ def summary(document: dict[str, Any]) -> str:
 def _reliance_text(cells: list[dict[str, Any]]) -> list[str]:
     """The summary's part on a model's finished cue-conflict cell among its `cells`: the
     index with its interval over frames."""
-    return [f"monocular reliance {Interval(**_interval_fields(value)).text(2)}"
+    return [f"monocular reliance {(Interval.from_json(value) or NO_VALUE).text(2)}"
             for c in cells if c["kind"] == "cue"
             for value in [c["intervals"]["all"][cue.METRIC]]]
 
@@ -692,12 +692,6 @@ def nonfinite_warnings(document: dict[str, Any]) -> list[str]:
         if line := nonfinite_warning(model["spec"], bad, scored):
             lines.append(f"{line}, over {len(mine)} cells")
     return lines
-
-
-def _interval_fields(entry: dict[str, Any]) -> dict[str, float]:
-    """An entry's interval fields, NaN where the JSON holds null."""
-    return {key: math.nan if entry[key] is None else entry[key]
-            for key in ("estimate", "low", "high", "frames")}
 
 
 def _group(cell: dict[str, Any]) -> str:

@@ -16,8 +16,9 @@ pixels; its resample keeps each frame's pixel count with its metric.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -53,6 +54,17 @@ class Interval:
     def as_dict(self) -> dict[str, float | int]:
         return {"estimate": self.estimate, "low": self.low, "high": self.high,
                 "frames": self.frames}
+
+    @classmethod
+    def from_json(cls, entry: Mapping[str, Any] | None) -> Interval | None:
+        """The interval in ``entry``, :meth:`as_dict`'s keys as a JSON file holds them (other
+        keys ignored: an mCE entry's model, views, reason); None without an entry or with a
+        null estimate (no value), NaN for a null bound (:func:`dicc.files.write_json`
+        writes NaN as null)."""
+        if not entry or entry.get("estimate") is None:
+            return None
+        low, high = (math.nan if entry[k] is None else entry[k] for k in ("low", "high"))
+        return cls(entry["estimate"], low, high, entry["frames"])
 
 
 NO_VALUE = Interval(math.nan, math.nan, math.nan, 0)

@@ -1,8 +1,11 @@
 """Bootstrap intervals over frames: coverage on synthetic data, shrinking with more frames,
 pooling by pixel counts, paired comparisons that find a known difference and none between
-identical models, and the mean corruption error."""
+identical models, the mean corruption error, and an interval read back from its JSON form."""
 
 from __future__ import annotations
+
+import json
+import math
 
 import numpy as np
 import pytest
@@ -10,6 +13,7 @@ import pytest
 from dicc.evaluation.scoring.statistics import (
     BETTER,
     FEW,
+    NO_VALUE,
     SAME,
     WORSE,
     Interval,
@@ -19,6 +23,7 @@ from dicc.evaluation.scoring.statistics import (
     mean_interval,
     pooled_interval,
 )
+from dicc.files import jsonable
 
 
 def test_the_interval_of_a_mean_covers_the_truth_about_95_percent_of_the_time():
@@ -81,6 +86,18 @@ def test_nan_frames_are_left_out_and_one_frame_gives_no_interval():
     assert Interval(11.2, 9.8, 12.7, 5).text(1) == "11.2 [9.8, 12.7]"
     # A handful of frames: an interval but no verdict, however clear it looks.
     assert compare([1.0, 1.1, 0.9], [5.0, 5.1, 4.9]).verdict == FEW
+
+
+def test_an_interval_is_read_back_from_its_json_form():
+    interval = mean_interval([1.0, 2.0, 3.0, 4.0, 5.0])
+    written = json.loads(json.dumps(jsonable({**interval.as_dict(), "views": "both"})))
+    assert Interval.from_json(written) == interval  # other keys (an mCE entry's) ignored
+    # No entry, or a null estimate (NaN as write_json writes it): no interval.
+    assert Interval.from_json(None) is None and Interval.from_json({}) is None
+    assert Interval.from_json(jsonable(NO_VALUE.as_dict())) is None
+    bounds = Interval.from_json({"estimate": 2.0, "low": None, "high": None, "frames": 1})
+    assert bounds.estimate == 2.0 and math.isnan(bounds.low) and math.isnan(bounds.high)
+    assert bounds.text() == "2.00"
 
 
 def test_the_mean_corruption_error_is_relative_to_the_reference():
