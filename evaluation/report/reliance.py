@@ -74,7 +74,7 @@ def index_of(row: dict[str, Any]) -> Interval:
     """The monocular-reliance index with its interval in a stored reliance row; none
     without one."""
     value = row.get("intervals", {}).get("all", {}).get(cue.METRIC)
-    return Interval(**value) if value else NO_VALUE
+    return Interval.from_json(value) or NO_VALUE  # a NaN index is stored as null
 
 
 def render(plan: Plan, scorer: Scorer) -> Section:

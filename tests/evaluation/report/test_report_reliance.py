@@ -5,6 +5,8 @@ declared like any other (its RDS scores shared with the RDS tables)."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -72,3 +74,11 @@ def test_the_section_is_declared_and_left_out_without_frames():
     assert reliance.measures(empty) == []
     blocks = reliance.render(empty, None).blocks
     assert isinstance(blocks[0], Paragraph) and "--cue-frames 0" in blocks[0].text
+
+
+def test_an_index_stored_as_null_reads_back_as_no_value():
+    # write_json stores a NaN index (a fit that found no finite pixel) as nulls
+    row = {"intervals": {"all": {cue.METRIC: {"estimate": None, "low": None, "high": None,
+                                              "frames": 0}}}}
+    assert math.isnan(reliance.index_of(row).estimate)
+    assert reliance.index_of(row).text() == reliance.index_of({}).text()
