@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from torch import nn
 
 _CONV = {2: nn.Conv2d, 3: nn.Conv3d}
@@ -39,6 +40,22 @@ def conv_bn(
     if act is not None:
         layers.append(_ACT[act]())
     return nn.Sequential(*layers)
+
+
+def conv3d_channels_last(module: nn.Module) -> int:
+    """Store the weights of every 3D (transposed) convolution of ``module`` in
+    ``channels_last_3d``, in place; the number of convolutions changed.
+
+    Why: on the CPU a channels-last weight makes oneDNN compute the convolution, its output
+    and its gradients in that layout, whatever the input's; a training step of Baseline3D,
+    PSMNet and GwcNet (batch 4, 96x192, fp32) took 1.19-1.20x less time so, measured in one
+    run (``benchmarks/conv3d_layout.py``). The values are unchanged (a layout, not a cast);
+    checkpoints store them contiguous.
+    """
+    convs = [m for m in module.modules() if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d))]
+    for conv in convs:
+        conv.to(memory_format=torch.channels_last_3d)
+    return len(convs)
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -27,6 +27,7 @@ from dicc.files import atomic_write, take_lock
 from dicc.hub import checkpoint
 from dicc.hub.resolve import LoadedModel, resolve_model, wrap_model
 from dicc.hub.sources import is_factory_spec
+from dicc.models.layers import conv3d_channels_last
 from dicc.models.registry import build_model
 from dicc.train.config import CONFIG_NAME, TrainConfig, to_toml
 from dicc.train.run_log import LOG_NAME
@@ -294,4 +295,8 @@ def new_model(cfg: TrainConfig, device: torch.device, is_main: bool) -> RunModel
         if is_main:
             print(note)
     run.module.to(device).train()
+    if device.type == "cpu" and run.factory is None:
+        # A registry network's 3D convolutions, faster so on the CPU (not a user's: its
+        # code may view its weights as contiguous).
+        conv3d_channels_last(run.module)
     return run

@@ -278,3 +278,16 @@ def test_a_run_folder_holding_its_data_or_its_init_is_refused_before_any_step(
         assert words in err and len(err.splitlines()) == 1, err
     assert sorted(p.name for p in run.iterdir()) == ["data.h5", "start.json",
                                                      "start.safetensors"]
+
+
+def test_a_3d_network_trains_channels_last_and_resumes_bit_for_bit(cfg, tmp_path):
+    cfg = dataclasses.replace(cfg, model="baseline3d", steps=2, eval_interval=0)
+    whole = train(dataclasses.replace(cfg, out=str(tmp_path / "whole")))
+    part = train(dataclasses.replace(cfg, out=str(tmp_path / "split"), stop_after=1))
+    assert whole.step == 2 and part.status == "stopped"
+    train(for_resume(tmp_path / "split"))
+    a, b = _weights(tmp_path / "whole" / "last"), _weights(tmp_path / "split" / "last")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # The checkpoint loads into a network as built (contiguous weights).
+    model = dicc.load_checkpoint(tmp_path / "whole" / "last")
+    assert all(p.is_contiguous() for p in model.parameters())
