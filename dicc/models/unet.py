@@ -22,6 +22,8 @@ upsampling over (D, h, w).
 
 from __future__ import annotations
 
+import abc
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -33,7 +35,7 @@ _MODE = {2: "bilinear", 3: "trilinear"}
 _CONV = {2: nn.Conv2d, 3: nn.Conv3d}
 
 
-class PairNet(nn.Module):
+class PairNet(nn.Module, metaclass=abc.ABCMeta):
     """What the Matching Net's paths (dicc.models.dicc.matching_net.MatchingNet.cost) need of a
     network on the concatenated feature pair: a first stride-1 conv (``level0[0]``, the only
     layer that sees the pair, so that it can run split), :meth:`forward_from_first` for the
@@ -49,11 +51,11 @@ class PairNet(nn.Module):
         conv itself (dicc.models.matching), so it must stay a stride-1 conv."""
         return self.level0[0]
 
+    @abc.abstractmethod
     def forward_from_first(self, first: Tensor) -> Tensor:
         """The network after :attr:`first_layer`: its output (N, C0, *spatial) -> cost
         (N, 1, *spatial). ``forward`` is ``forward_from_first(first_layer(x))``, so an edit
         here changes every path."""
-        raise NotImplementedError
 
     def forward(self, x: Tensor) -> Tensor:
         return self.forward_from_first(self.first_layer(x))
