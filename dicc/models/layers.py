@@ -49,8 +49,8 @@ def conv3d_channels_last(module: nn.Module) -> int:
     Why: on the CPU a channels-last weight makes oneDNN compute the convolution, its output
     and its gradients in that layout, whatever the input's; a training step of Baseline3D,
     PSMNet and GwcNet (batch 4, 96x192, fp32) ran 1.19-1.30x faster so, measured in one run
-    (``benchmarks/conv3d_layout.py``, docs/benchmarks.md). The values are unchanged (a layout, not a cast);
-    checkpoints store them contiguous.
+    (``benchmarks/conv3d_layout.py``, docs/benchmarks.md). The values are unchanged (a layout,
+    not a cast); checkpoints store them contiguous.
     """
     convs = [m for m in module.modules() if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d))]
     for conv in convs:
