@@ -184,12 +184,20 @@ def test_ctrl_c_during_a_model_call_names_the_model_and_the_frame(user_model, ca
     assert not Path("e.json").exists()
 
 
+def _foreground_sigint() -> None:
+    # A terminal's foreground job has SIGINT at its default; a test run started in the
+    # background by a shell without job control inherits it ignored, and Python then keeps
+    # it ignored (no KeyboardInterrupt), as it should for a background job.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_reaches_the_supervised_command_and_names_the_frame(user_model, tmp_path):
     # Item 20: SIGINT to the foreground group (what the terminal sends) during a hung call.
     process = subprocess.Popen([sys.executable, "-m", "dicc", *_argv("eval", user_model,
                                                                       "hang")],
                                cwd=tmp_path, start_new_session=True, text=True,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               preexec_fn=_foreground_sigint)
     try:
         deadline = time.monotonic() + 240
         while not (tmp_path / "hanging").exists() and time.monotonic() < deadline:
