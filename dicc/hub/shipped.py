@@ -20,25 +20,34 @@ from dicc.models.registry import architecture_of, list_models
 class ShippedModel:
     """A shipped name: ``architecture`` (a registry name), the domain of the labelled data it
     was ``trained_on`` (the report's training-domain keys: ``rds``, ``rds-random``, ``photo``,
-    ``photo2``, ``mix`` or a dataset's name), the ``data`` its recipe trains on and the
-    checkpoint it starts from (``init``, "" for none)."""
+    ``photo2``, ``mix`` or a dataset's name), the ``data`` its recipe trains on, the
+    checkpoint it starts from (``init``, "" for none) and the ``budget`` it was trained at
+    (a key of :data:`BUDGETS`, "" for dicc train's defaults): the zoo's networks share one,
+    and its name heads the tag's recipe part (``psmnet.zoo_mix``), as timm's tags do."""
 
     name: str
     architecture: str
     trained_on: str
     data: str
     init: str = ""
+    budget: str = ""
 
     @property
     def tag(self) -> str:
-        return f"{self.architecture}.{self.trained_on}"
+        recipe = f"{self.budget}_{self.trained_on}" if self.budget else self.trained_on
+        return f"{self.architecture}.{recipe}"
 
     @property
     def recipe(self) -> str:
         """The ``dicc train`` command that makes it (the data file made by ``rdsgen``)."""
+        config = f"--config {BUDGETS[self.budget]} " if self.budget else ""
         init = f" --init {self.init}" if self.init else ""
-        return (f"dicc train --model {self.architecture} --data {self.data}{init} "
+        return (f"dicc train {config}--model {self.architecture} --data {self.data}{init} "
                 f"--out runs/{self.name}")
+
+
+# Training budgets shared by several shipped names: their config files (in a checkout).
+BUDGETS = {"zoo": "benchmarks/zoo/budget.toml"}
 
 
 SHIPPED: dict[str, ShippedModel] = {model.name: model for model in (

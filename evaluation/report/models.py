@@ -103,8 +103,9 @@ class Entry:
 
 
 def default_specs() -> list[str]:
-    """Every model the project ships or plans to ship (by name), then SSD and SGBM."""
-    return [*SHIPPED, *REFERENCE_MODELS]
+    """Every model the project ships or plans to ship (by name), then SSD and SGBM; the
+    zoo's networks (trained at a shared budget, ``zoo-*``) only when named, being many."""
+    return [*(name for name, model in SHIPPED.items() if not model.budget), *REFERENCE_MODELS]
 
 
 def training_keys() -> list[str]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -17,7 +18,7 @@ from dicc.hub.checkpoint import (
     read_sidecar,
 )
 from dicc.hub.resolve import resolve_model
-from dicc.hub.shipped import SHIPPED, check_binding, shipped_model
+from dicc.hub.shipped import BUDGETS, SHIPPED, ShippedModel, check_binding, shipped_model
 from dicc.models.registry import architecture_of, list_models
 
 
@@ -60,3 +61,16 @@ def test_a_shipped_name_that_loads_another_network_is_refused(tmp_path, monkeypa
         resolve_model("zoo-new")
     with pytest.raises(UsageError, match="holds a dicc-lite"):
         check_binding("dicc-rds", json.loads(sidecar.read_text()))
+
+
+def test_a_name_trained_at_a_shared_budget_says_it_in_its_tag_and_recipe(monkeypatch):
+    from dicc.evaluation.report.models import default_specs
+
+    zoo = ShippedModel("zoo-new", "psmnet", "mix", "data/mix.h5", budget="zoo")
+    monkeypatch.setitem(SHIPPED, zoo.name, zoo)
+    assert zoo.tag == "psmnet.zoo_mix" and shipped_model("psmnet.zoo_mix") is zoo
+    assert zoo.recipe == ("dicc train --config benchmarks/zoo/budget.toml --model psmnet "
+                          "--data data/mix.h5 --out runs/zoo-new")
+    assert (Path(__file__).parents[3] / BUDGETS["zoo"]).is_file()
+    specs = default_specs()  # the zoo is many networks: named, not by default
+    assert "zoo-new" not in specs and "dicc-mix" in specs
