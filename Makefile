@@ -29,10 +29,11 @@ demo: $(STAMP)
 	$(VENV)/bin/dicc predict --data motorcycle --model dicc-rds --out out/motorcycle.png --entropy
 
 # The suite in worker processes (pytest-xdist: one per core, at most 4; the root conftest.py
-# shares the cores' torch threads among them), so that it stays inside 15 minutes on 2 cores.
+# shares the cores' torch threads among them), so that it stays inside 15 minutes on 2 cores;
+# the 25 slowest tests close its output, the first to move behind `slow` when it does not.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/pytest -n auto --maxprocesses 4 --dist loadgroup
+	$(VENV)/bin/pytest -n auto --maxprocesses 4 --dist loadgroup --durations=25
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
