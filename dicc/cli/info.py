@@ -1,9 +1,11 @@
 """``dicc info``: parameter counts of every model and of each of its parts, beside the paper's;
 for the models named, also what each can do (its capabilities: range, input multiple,
-smallest side, outputs, gradients, exposed matching cost, where it runs).
+smallest side, outputs, gradients, exposed matching cost, where it runs); with ``--gflops``,
+the GFLOPs of one forward at 384x1280 (the size the field states a network's cost at).
 
     dicc info                    # all registry models, plain text
     dicc info dicc baseline3d    # some models
+    dicc info psmnet --gflops    # and its GFLOPs at 384x1280, searching 192 px (slow: a forward)
     dicc info mypkg.mynet:make   # a user's network (or a checkpoint, a run folder, a shipped name)
     dicc info --markdown         # a Markdown table (docs/models.md)
 """
@@ -19,6 +21,7 @@ from dicc.errors import UsageError
 
 if TYPE_CHECKING:  # the CLI imports torch only in the subcommand that runs
     from dicc.hub.contract import Capabilities
+    from dicc.hub.resolve import LoadedModel
 
 # The paper's counts (Tables "Computational resource comparison" and "Quantitative results
 # on SceneFlow"), keyed by (model, part); its DICC stands beside both Matching Nets (``dicc``
@@ -47,11 +50,13 @@ REGISTRY_MAX_DISP = 192  # px: the range registry models are built at unless tol
 class InfoConfig:
     """``models``: specs as ``--model`` takes them (empty: every registry model);
     ``max_disp``: the range to build them at (None: a checkpoint's own, 192 px for a
-    registry model, a user's network's own or 192)."""
+    registry model, a user's network's own or 192); ``gflops``: also count each one's FLOPs
+    of one forward at :data:`dicc.evaluation.scoring.flops.SIZE`."""
 
     models: list[str] = field(default_factory=list)
     max_disp: int | None = None
     markdown: bool = False
+    gflops: bool = False
 
 
 @dataclass(frozen=True)
@@ -92,16 +97,13 @@ def model_rows(config: InfoConfig) -> tuple[list[ParamRow], list[CapabilityRow]]
     # that runs should pay for importing torch and its code.
     from torch import nn
 
-    from dicc.hub import resolve, shipped
+    from dicc.hub import shipped
     from dicc.models import layers, registry
 
     rows, capabilities = [], []
     for name in config.models or registry.list_models():
         if config.models:
-            given = config.max_disp
-            if given is None and name in registry.list_models():
-                given = REGISTRY_MAX_DISP
-            loaded = resolve.resolve_model(name, given, "cpu", allow_untrained=True)
+            loaded = _load(name, config)
             model = loaded.model
             architecture, label = shipped.architecture_text(name, loaded.checkpoint,
                                                             loaded.source)
@@ -116,6 +118,38 @@ def model_rows(config: InfoConfig) -> tuple[list[ParamRow], list[CapabilityRow]]
             count = layers.count_parameters(module)
             rows.append(ParamRow(name, part, count, PAPER_PARAMS.get((architecture, part))))
     return rows, capabilities
+
+
+def _load(name: str, config: InfoConfig) -> LoadedModel:
+    """Model ``name`` on the CPU at ``config``'s range, or a registry model's 192 px."""
+    from dicc.hub import resolve
+    from dicc.models import registry
+
+    given = config.max_disp
+    if given is None and name in registry.list_models():
+        given = REGISTRY_MAX_DISP
+    return resolve.resolve_model(name, given, "cpu", allow_untrained=True)
+
+
+def gflops_rows(config: InfoConfig) -> list[list[str]]:
+    """[model, range (px), GFLOPs] of one forward of each model (the named ones, or every
+    registry model) on a pair of :data:`~dicc.evaluation.scoring.flops.SIZE`, counted by
+    :func:`dicc.evaluation.scoring.flops.forward_flops` (2 per multiply-add, nothing for
+    elementwise work); a model that cannot run at that size says why."""
+    from dicc.evaluation.scoring import flops
+    from dicc.models import registry
+
+    rows = []
+    for name in config.models or registry.list_models():
+        loaded = _load(name, config)
+        try:
+            count = flops.forward_flops(loaded, flops.SIZE)
+        except UsageError as err:
+            text = f"cannot run at {flops.SIZE[0]}x{flops.SIZE[1]}: {err}"
+        else:
+            text = f"{count / 1e9:,.2f}" if count else "0 (no torch work to count)"
+        rows.append([name, str(loaded.max_disp), text])
+    return rows
 
 
 def _capability_row(name: str, architecture: str, capabilities: Capabilities) -> CapabilityRow:
@@ -150,6 +184,14 @@ def format_capabilities(rows: list[CapabilityRow], markdown: bool) -> str:
     return _table(CAPABILITY_HEADER, body, [False] * 2 + [True] * 3 + [False] * 4, markdown)
 
 
+def format_gflops(rows: list[list[str]], markdown: bool) -> str:
+    """The GFLOPs rows (:func:`gflops_rows`) as an aligned text table or a Markdown table."""
+    from dicc.evaluation.scoring import flops
+
+    header = ["model", "range (px)", f"GFLOPs {flops.SIZE[0]}x{flops.SIZE[1]}"]
+    return _table(header, rows, [False, True, True], markdown)
+
+
 def _table(header: list[str], body: list[list[str]], right: list[bool], markdown: bool) -> str:
     """`header` over `body` as aligned text (columns flagged in `right` to the right) or
     Markdown (those columns right-aligned)."""
@@ -180,16 +222,23 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
                         help="maximum disparity, pixels (default: 192 for registry models, a "
                         "checkpoint's own)")
     parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    parser.add_argument("--gflops", action="store_true",
+                        help="also count each model's GFLOPs of one forward at 384x1280 (a "
+                        "forward at that size per model: seconds to minutes on a CPU)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.max_disp is not None and args.max_disp <= 0:
         raise UsageError(f"--max-disp must be a positive number of pixels, got {args.max_disp}")
-    config = InfoConfig(models=args.models, max_disp=args.max_disp, markdown=args.markdown)
+    config = InfoConfig(models=args.models, max_disp=args.max_disp, markdown=args.markdown,
+                        gflops=args.gflops)
     rows, capabilities = model_rows(config)
     print(format_rows(rows, config.markdown))
     if capabilities:
         print()
         print(format_capabilities(capabilities, config.markdown))
+    if config.gflops:
+        print()
+        print(format_gflops(gflops_rows(config), config.markdown))
     return 0

@@ -58,3 +58,33 @@ def test_info_usage_errors_exit_2_with_one_line():
     # The names --model takes, registry ones among them.
     assert line.startswith("dicc info: error: unknown model 'nosuchnet': not a shipped name or tag")
     assert f"registry name ({', '.join(list_models())})" in line
+
+
+CONV_NET = '''
+import torch
+from torch import nn
+
+class Net(nn.Module):
+    max_disp = 16
+
+    def __init__(self):
+        super().__init__()
+        self.conv = nn.Conv2d(6, 8, 3, padding=1)
+
+    def forward(self, left, right):
+        return self.conv(torch.cat([left, right], 1)).mean(1)
+
+def make():
+    return Net()
+'''
+
+
+def test_info_counts_the_gflops_of_one_forward_at_384x1280(install_module, capsys):
+    # One 3x3 conv of 6 to 8 channels at 384x1280: 2 x 6 x 8 x 9 multiply-adds a pixel;
+    # SSD's shifts and differences are elementwise work, which the count leaves out.
+    install_module("conv_net_info", CONV_NET)
+    assert main(["info", "--markdown", "--gflops", "conv_net_info:make", "ssd"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    table = lines[lines.index("| model | range (px) | GFLOPs 384x1280 |"):]
+    assert table[2] == f"| conv_net_info:make | 16 | {2 * 6 * 8 * 9 * 384 * 1280 / 1e9:,.2f} |"
+    assert table[3] == "| ssd | 192 | 0 (no torch work to count) |"
