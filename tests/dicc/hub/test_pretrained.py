@@ -38,6 +38,10 @@ MEASURED = {
     ("regression-photo", "rds"): {"epe": 10.275, "bad_3": 86.615},
     ("regression-photo", "photo"): {"epe": 5.824, "bad_3": 60.751},
     ("regression-rds", "rds"): {"epe": 2.105, "bad_3": 16.478},
+    ("zoo-dispnetc", "rds"): {"epe": 6.274, "bad_3": 30.858},
+    ("zoo-dispnetc", "photo"): {"epe": 8.678, "bad_3": 50.926},
+    ("zoo-regression", "rds"): {"epe": 6.843, "bad_3": 73.658},
+    ("zoo-regression", "photo"): {"epe": 6.892, "bad_3": 70.620},
 }
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
 
