@@ -42,6 +42,8 @@ MEASURED = {
     ("zoo-dispnetc", "photo"): {"epe": 8.678, "bad_3": 50.926},
     ("zoo-regression", "rds"): {"epe": 6.843, "bad_3": 73.658},
     ("zoo-regression", "photo"): {"epe": 6.892, "bad_3": 70.620},
+    ("zoo-raft-stereo", "rds"): {"epe": 0.841, "bad_3": 4.249},
+    ("zoo-raft-stereo", "photo"): {"epe": 1.100, "bad_3": 6.712},
 }
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
 
