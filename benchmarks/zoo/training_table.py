@@ -12,14 +12,14 @@ test split, the budget's 40 frames) at its last step and its best, from ``val_cu
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
-from dicc.hub.checkpoint import checkpoint_files, pretrained_path
+from dicc.hub.checkpoint import pretrained_path, read_sidecar
 from dicc.hub.resolve import resolve_model
 from dicc.hub.shipped import SHIPPED
+from dicc.models.layers import count_parameters
 
 HEADER = ("| network | parameters | steps | minutes | s/step | val EPE, last (px) | "
           "val bad-3, last (%) | val EPE, best (step) |\n|---|---:|---:|---:|---:|---:|---:|---:|")
@@ -38,11 +38,6 @@ def _row(name: str, sidecar: dict[str, Any], parameters: int) -> str:
             f"{epe} | {bad3} | {best_text} |")
 
 
-def _parameters(spec: str) -> int:
-    model = resolve_model(spec, device="cpu").model
-    return sum(p.numel() for p in model.parameters() if p.requires_grad)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="*", help="more dicc train run folders (another seed)")
@@ -50,11 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name, shipped in SHIPPED.items():
         if shipped.budget == "zoo":
-            sidecar = json.loads(checkpoint_files(pretrained_path(name))[1].read_text())
-            rows.append(_row(name, sidecar, _parameters(name)))
-    for run in args.runs:
-        sidecar = json.loads((Path(run) / "last.json").read_text())
-        rows.append(_row(Path(run).name, sidecar, _parameters(str(Path(run)))))
+            rows.append(_row(name, read_sidecar(pretrained_path(name)),
+                             count_parameters(resolve_model(name).model)))
+    for run in args.runs:  # the run's last checkpoint, as the shipped ones are
+        last = str(Path(run) / "last")
+        rows.append(_row(Path(run).name, read_sidecar(last),
+                         count_parameters(resolve_model(last).model)))
     sys.stdout.write("\n".join((HEADER, *rows)) + "\n")
     return 0
 
