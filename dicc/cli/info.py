@@ -21,7 +21,6 @@ from dicc.errors import UsageError
 
 if TYPE_CHECKING:  # the CLI imports torch only in the subcommand that runs
     from dicc.hub.contract import Capabilities
-    from dicc.hub.resolve import LoadedModel
 
 # The paper's counts (Tables "Computational resource comparison" and "Quantitative results
 # on SceneFlow"), keyed by (model, part); its DICC stands beside both Matching Nets (``dicc``
@@ -50,8 +49,8 @@ REGISTRY_MAX_DISP = 192  # px: the range registry models are built at unless tol
 class InfoConfig:
     """``models``: specs as ``--model`` takes them (empty: every registry model);
     ``max_disp``: the range to build them at (None: a checkpoint's own, 192 px for a
-    registry model, a user's network's own or 192); ``gflops``: also count each one's FLOPs
-    of one forward at :data:`dicc.evaluation.scoring.flops.SIZE`."""
+    registry model, a user's network's own or 192); ``gflops``: also count the named
+    models' FLOPs of one forward at :data:`dicc.evaluation.scoring.flops.SIZE`."""
 
     models: list[str] = field(default_factory=list)
     max_disp: int | None = None
@@ -90,66 +89,56 @@ CAPABILITY_HEADER = ["model", "architecture", "range (px)", "input multiple", "m
                      "outputs", "gradients", "matching cost", "runs on"]
 
 
-def model_rows(config: InfoConfig) -> tuple[list[ParamRow], list[CapabilityRow]]:
+@dataclass(frozen=True)
+class GflopsRow:
+    """GFLOPs of one forward of model ``model`` (built for ``max_disp`` px) on a pair of
+    ``size`` (H, W); None with the ``reason`` where it could not run there."""
+
+    model: str
+    max_disp: int
+    gflops: float | None
+    size: tuple[int, int]
+    reason: str = ""
+
+
+def model_rows(config: InfoConfig) -> tuple[list[ParamRow], list[CapabilityRow], list[GflopsRow]]:
     """One ``total`` row per model, then one row per direct submodule (its parts); and, for
-    the models named in ``config.models``, their capabilities."""
+    the models named in ``config.models``, their capabilities and (``config.gflops``) the
+    GFLOPs of one forward at :data:`dicc.evaluation.scoring.flops.SIZE`, counted by
+    :func:`~dicc.evaluation.scoring.flops.forward_flops` (2 per multiply-add, nothing for
+    elementwise work)."""
     # Here, not at the top: every subcommand's parser is built on each call, and only the one
     # that runs should pay for importing torch and its code.
-    from torch import nn
-
-    from dicc.hub import shipped
+    from dicc.evaluation.scoring import flops
+    from dicc.hub import resolve, shipped
     from dicc.models import layers, registry
 
-    rows, capabilities = [], []
+    rows, capabilities, gflops = [], [], []
     for name in config.models or registry.list_models():
         if config.models:
-            loaded = _load(name, config)
-            model = loaded.model
+            given = config.max_disp
+            if given is None and name in registry.list_models():
+                given = REGISTRY_MAX_DISP
+            loaded = resolve.resolve_model(name, given, "cpu", allow_untrained=True)
+            model, torch_module = loaded.model, loaded.source != "onnx"
             architecture, label = shipped.architecture_text(name, loaded.checkpoint,
                                                             loaded.source)
             capabilities.append(_capability_row(name, label, loaded.capabilities))
+            if config.gflops:
+                try:
+                    count, reason = flops.forward_flops(loaded, flops.SIZE) / 1e9, ""
+                except UsageError as err:
+                    count, reason = None, str(err)
+                gflops.append(GflopsRow(name, loaded.max_disp, count, flops.SIZE, reason))
         else:
-            architecture = name
+            architecture, torch_module = name, True
             model = registry.build_model(name, max_disp=config.max_disp or REGISTRY_MAX_DISP)
         # An ONNX graph is no torch module: it has no parameters to count.
-        parts = [("total", model), *model.named_children()] if isinstance(model, nn.Module) \
-            else []
+        parts = [("total", model), *model.named_children()] if torch_module else []
         for part, module in parts:
             count = layers.count_parameters(module)
             rows.append(ParamRow(name, part, count, PAPER_PARAMS.get((architecture, part))))
-    return rows, capabilities
-
-
-def _load(name: str, config: InfoConfig) -> LoadedModel:
-    """Model ``name`` on the CPU at ``config``'s range, or a registry model's 192 px."""
-    from dicc.hub import resolve
-    from dicc.models import registry
-
-    given = config.max_disp
-    if given is None and name in registry.list_models():
-        given = REGISTRY_MAX_DISP
-    return resolve.resolve_model(name, given, "cpu", allow_untrained=True)
-
-
-def gflops_rows(config: InfoConfig) -> list[list[str]]:
-    """[model, range (px), GFLOPs] of one forward of each model (the named ones, or every
-    registry model) on a pair of :data:`~dicc.evaluation.scoring.flops.SIZE`, counted by
-    :func:`dicc.evaluation.scoring.flops.forward_flops` (2 per multiply-add, nothing for
-    elementwise work); a model that cannot run at that size says why."""
-    from dicc.evaluation.scoring import flops
-    from dicc.models import registry
-
-    rows = []
-    for name in config.models or registry.list_models():
-        loaded = _load(name, config)
-        try:
-            count = flops.forward_flops(loaded, flops.SIZE)
-        except UsageError as err:
-            text = f"cannot run at {flops.SIZE[0]}x{flops.SIZE[1]}: {err}"
-        else:
-            text = f"{count / 1e9:,.2f}" if count else "0 (no torch work to count)"
-        rows.append([name, str(loaded.max_disp), text])
-    return rows
+    return rows, capabilities, gflops
 
 
 def _capability_row(name: str, architecture: str, capabilities: Capabilities) -> CapabilityRow:
@@ -184,12 +173,15 @@ def format_capabilities(rows: list[CapabilityRow], markdown: bool) -> str:
     return _table(CAPABILITY_HEADER, body, [False] * 2 + [True] * 3 + [False] * 4, markdown)
 
 
-def format_gflops(rows: list[list[str]], markdown: bool) -> str:
-    """The GFLOPs rows (:func:`gflops_rows`) as an aligned text table or a Markdown table."""
-    from dicc.evaluation.scoring import flops
-
-    header = ["model", "range (px)", f"GFLOPs {flops.SIZE[0]}x{flops.SIZE[1]}"]
-    return _table(header, rows, [False, True, True], markdown)
+def format_gflops(rows: list[GflopsRow], markdown: bool) -> str:
+    """The GFLOPs rows as an aligned text table or a Markdown table."""
+    height, width = rows[0].size
+    body = [[row.model, str(row.max_disp),
+             f"cannot run at {height}x{width}: {row.reason}" if row.gflops is None
+             else f"{row.gflops:,.2f}" if row.gflops else "0 (no torch work to count)"]
+            for row in rows]
+    return _table(["model", "range (px)", f"GFLOPs {height}x{width}"], body,
+                  [False, True, True], markdown)
 
 
 def _table(header: list[str], body: list[list[str]], right: list[bool], markdown: bool) -> str:
@@ -223,8 +215,8 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
                         "checkpoint's own)")
     parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
     parser.add_argument("--gflops", action="store_true",
-                        help="also count each model's GFLOPs of one forward at 384x1280 (a "
-                        "forward at that size per model: seconds to minutes on a CPU)")
+                        help="also count the GFLOPs of one forward at 384x1280 of each model "
+                        "named (a forward at that size each: seconds to minutes on a CPU)")
     parser.set_defaults(func=run)
 
 
@@ -233,12 +225,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--max-disp must be a positive number of pixels, got {args.max_disp}")
     config = InfoConfig(models=args.models, max_disp=args.max_disp, markdown=args.markdown,
                         gflops=args.gflops)
-    rows, capabilities = model_rows(config)
+    if config.gflops and not config.models:
+        raise UsageError("--gflops counts the models named (a forward at 384x1280 each): "
+                         "dicc info MODEL... --gflops")
+    rows, capabilities, gflops = model_rows(config)
     print(format_rows(rows, config.markdown))
     if capabilities:
         print()
         print(format_capabilities(capabilities, config.markdown))
-    if config.gflops:
+    if gflops:
         print()
-        print(format_gflops(gflops_rows(config), config.markdown))
+        print(format_gflops(gflops, config.markdown))
     return 0

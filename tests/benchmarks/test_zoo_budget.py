@@ -43,7 +43,9 @@ def test_the_script_starts_a_run_then_resumes_it(tmp_path):
     assert started.returncode == 0, started.stderr
     assert started.stdout.split() == ["train", "--config", "benchmarks/zoo/budget.toml",
                                       "--model", "psmnet", "--out", "runs/zoo-psmnet",
-                                      "--time-limit", "90"]
+                                      "--seed", "0", "--time-limit", "90"]
+    seeded = _run(tmp_path, "psmnet", "90", "1")  # another seed: a run of its own
+    assert seeded.stdout.split()[5:9] == ["--out", "runs/zoo-psmnet-seed1", "--seed", "1"]
     run = tmp_path / "runs" / "zoo-psmnet"
     run.mkdir(parents=True)
     (run / "config.toml").write_text("")

@@ -88,3 +88,8 @@ def test_info_counts_the_gflops_of_one_forward_at_384x1280(install_module, capsy
     table = lines[lines.index("| model | range (px) | GFLOPs 384x1280 |"):]
     assert table[2] == f"| conv_net_info:make | 16 | {2 * 6 * 8 * 9 * 384 * 1280 / 1e9:,.2f} |"
     assert table[3] == "| ssd | 192 | 0 (no torch work to count) |"
+
+
+def test_info_gflops_counts_named_models_only(capsys):
+    assert main(["info", "--gflops"]) == 2  # every registry model at 384x1280: name them
+    assert "dicc info MODEL... --gflops" in capsys.readouterr().err
