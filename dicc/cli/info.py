@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -21,6 +22,7 @@ from dicc.errors import UsageError
 
 if TYPE_CHECKING:  # the CLI imports torch only in the subcommand that runs
     from dicc.hub.contract import Capabilities
+    from dicc.hub.resolve import LoadedModel
 
 # The paper's counts (Tables "Computational resource comparison" and "Quantitative results
 # on SceneFlow"), keyed by (model, part); its DICC stands beside both Matching Nets (``dicc``
@@ -92,7 +94,7 @@ CAPABILITY_HEADER = ["model", "architecture", "range (px)", "input multiple", "m
 @dataclass(frozen=True)
 class GflopsRow:
     """GFLOPs of one forward of model ``model`` (built for ``max_disp`` px) on a pair of
-    ``size`` (H, W); None with the ``reason`` where it could not run there."""
+    ``size`` (H, W); None with the ``reason`` where it is not counted or could not run there."""
 
     model: str
     max_disp: int
@@ -120,25 +122,36 @@ def model_rows(config: InfoConfig) -> tuple[list[ParamRow], list[CapabilityRow],
             if given is None and name in registry.list_models():
                 given = REGISTRY_MAX_DISP
             loaded = resolve.resolve_model(name, given, "cpu", allow_untrained=True)
-            model, torch_module = loaded.model, loaded.source != "onnx"
+            model, torch_module = loaded.model, loaded.is_torch
             architecture, label = shipped.architecture_text(name, loaded.checkpoint,
                                                             loaded.source)
             capabilities.append(_capability_row(name, label, loaded.capabilities))
             if config.gflops:
-                try:
-                    count, reason = flops.forward_flops(loaded, flops.SIZE) / 1e9, ""
-                except UsageError as err:
-                    count, reason = None, str(err)
-                gflops.append(GflopsRow(name, loaded.max_disp, count, flops.SIZE, reason))
+                gflops.append(_gflops_row(name, loaded, flops.forward_flops, flops.SIZE))
         else:
             architecture, torch_module = name, True
             model = registry.build_model(name, max_disp=config.max_disp or REGISTRY_MAX_DISP)
-        # An ONNX graph is no torch module: it has no parameters to count.
+        # An ONNX graph or a classical method has no parameters to count.
         parts = [("total", model), *model.named_children()] if torch_module else []
         for part, module in parts:
             count = layers.count_parameters(module)
             rows.append(ParamRow(name, part, count, PAPER_PARAMS.get((architecture, part))))
     return rows, capabilities, gflops
+
+
+def _gflops_row(name: str, loaded: LoadedModel,
+                count: Callable[[LoadedModel, tuple[int, int]], int],
+                size: tuple[int, int]) -> GflopsRow:
+    """The GFLOPs of one forward of `loaded` on a pair of `size` (H, W) as `count` counts
+    them (FLOPs); not counted where torch runs none of its work."""
+    if not loaded.is_torch:
+        return GflopsRow(name, loaded.max_disp, None, size, "not counted: it runs no torch "
+                         "operators (a classical method or an ONNX graph)")
+    try:
+        return GflopsRow(name, loaded.max_disp, count(loaded, size) / 1e9, size)
+    except UsageError as err:
+        return GflopsRow(name, loaded.max_disp, None, size,
+                         f"cannot run at {size[0]}x{size[1]}: {err}")
 
 
 def _capability_row(name: str, architecture: str, capabilities: Capabilities) -> CapabilityRow:
@@ -177,7 +190,7 @@ def format_gflops(rows: list[GflopsRow], markdown: bool) -> str:
     """The GFLOPs rows as an aligned text table or a Markdown table."""
     height, width = rows[0].size
     body = [[row.model, str(row.max_disp),
-             f"cannot run at {height}x{width}: {row.reason}" if row.gflops is None
+             row.reason if row.gflops is None
              else f"{row.gflops:,.2f}" if row.gflops else "0 (no torch work to count)"]
             for row in rows]
     return _table(["model", "range (px)", f"GFLOPs {height}x{width}"], body,
@@ -229,7 +242,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--gflops counts the models named (a forward at 384x1280 each): "
                          "dicc info MODEL... --gflops")
     rows, capabilities, gflops = model_rows(config)
-    print(format_rows(rows, config.markdown))
+    print(format_rows(rows, config.markdown) if rows else
+          "no parameters to count: the models named hold no torch modules")
     if capabilities:
         print()
         print(format_capabilities(capabilities, config.markdown))

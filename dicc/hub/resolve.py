@@ -126,6 +126,12 @@ class LoadedModel:
         return self.built.model
 
     @property
+    def is_torch(self) -> bool:
+        """Whether :attr:`model` is a torch module: parameters to count and save, operators
+        to count. An ONNX graph, a classical method or an engine that runs no torch is not."""
+        return isinstance(self.model, nn.Module)
+
+    @property
     def engine(self) -> str | None:
         """The dicc.hub.engines engine running ``model`` at the range bound now (``torch``,
         ``onnxruntime``, ...); None: the model as loaded."""

@@ -265,7 +265,7 @@ def new_model(cfg: TrainConfig, device: torch.device, is_main: bool) -> RunModel
     torch.manual_seed(cfg.seed)
     if is_factory_spec(cfg.model):
         loaded = resolve_model(cfg.model, cfg.max_disp, device)
-        if not isinstance(loaded.model, nn.Module):
+        if not loaded.is_torch:
             raise UsageError(f"--model {cfg.model} gave a {type(loaded.model).__name__}: dicc "
                              "train trains a torch.nn.Module (its parameters)")
         run = RunModel(loaded.built.adapter, loaded,

@@ -74,7 +74,7 @@ class Entry:
     @property
     def parameters(self) -> int:
         """Learnable parameters (0 for classical methods)."""
-        if not isinstance(self.loaded.model, torch.nn.Module):
+        if not self.loaded.is_torch:
             return 0
         return sum(p.numel() for p in self.loaded.model.parameters())
 

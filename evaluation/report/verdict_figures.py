@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from torch import Tensor, nn
+from torch import Tensor
 
 from dicc.errors import ModelError, UsageError
 from dicc.evaluation.report import reliance as report_reliance
@@ -129,7 +129,7 @@ def parameters(ctx: Context, entry: Entry) -> Figure:
 def gflops(ctx: Context, entry: Entry) -> Figure:
     """GFLOPs (1e9 FLOPs) of one forward at :data:`flops.SIZE`, cached by the network's
     config; NOT TESTED where torch runs none of its work or it is left out."""
-    if not isinstance(entry.loaded.model, nn.Module):
+    if not entry.loaded.is_torch:
         return untested("runs no torch operators to count (classical, or an ONNX graph)")
     if not ctx.plan.config.gflops:
         return untested("left out (--no-gflops; the quick report's default)")

@@ -1,4 +1,5 @@
-"""Tiny RDS files made with rdsgen itself, for training tests."""
+"""Tiny RDS files made with rdsgen itself, for training tests; users' modules; a stand-in
+ONNX graph."""
 
 from __future__ import annotations
 
@@ -6,7 +7,9 @@ import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
+from onnx import ModelProto, TensorProto, helper, numpy_helper
 
 from dicc.devices import cpu_bf16_supported
 from rdsgen import RDSParams
@@ -77,3 +80,29 @@ def install_module(tmp_path, monkeypatch) -> Iterator[Callable[[str, str], None]
     yield install
     for name in names:
         sys.modules.pop(name, None)
+
+
+def _stand_in_graph(keys: tuple[str, ...]) -> ModelProto:
+    """An ONNX graph with the inputs and output names export_graph gives: every output in
+    `keys` is |conv3x3(concat(left, right))|, (B, H, W); batch, H and W dynamic."""
+    weight = np.random.default_rng(0).standard_normal((1, 6, 3, 3)).astype(np.float32) / 4
+    nodes = [helper.make_node("Concat", ["left", "right"], ["x"], axis=1),
+             helper.make_node("Conv", ["x", "w"], ["c"], pads=[1, 1, 1, 1]),
+             helper.make_node("Squeeze", ["c", "axes"], ["s"]),
+             helper.make_node("Abs", ["s"], ["a"])]
+    nodes += [helper.make_node("Identity", ["a"], [key]) for key in keys]
+    views = [helper.make_tensor_value_info(name, TensorProto.FLOAT, ["b", 3, "h", "w"])
+             for name in ("left", "right")]
+    outputs = [helper.make_tensor_value_info(key, TensorProto.FLOAT, ["b", "h", "w"])
+               for key in keys]
+    constants = [numpy_helper.from_array(weight, "w"),
+                 numpy_helper.from_array(np.array([1], np.int64), "axes")]
+    graph = helper.make_graph(nodes, "stand-in", views, outputs, constants)
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+
+
+@pytest.fixture
+def stand_in_graph() -> Callable[[tuple[str, ...]], ModelProto]:
+    """``stand_in_graph(keys)``: a small ONNX graph with the inputs and outputs an export
+    gives (:func:`_stand_in_graph`), without the minute an export takes."""
+    return _stand_in_graph

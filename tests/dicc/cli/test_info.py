@@ -93,3 +93,18 @@ def test_info_counts_the_gflops_of_one_forward_at_384x1280(install_module, capsy
 def test_info_gflops_counts_named_models_only(capsys):
     assert main(["info", "--gflops"]) == 2  # every registry model at 384x1280: name them
     assert "dicc info MODEL... --gflops" in capsys.readouterr().err
+
+
+def test_info_of_an_onnx_graph_counts_no_parameters_nor_gflops(stand_in_graph, tmp_path,
+                                                                 monkeypatch, capsys):
+    # An ONNX graph runs no torch operators and holds no torch parameters: its size is not a
+    # zero to print, and its GFLOPs say why they are not counted.
+    import onnx
+
+    monkeypatch.chdir(tmp_path)
+    onnx.save(stand_in_graph(("disp",)), "stand_in.onnx")
+    assert main(["info", "--markdown", "--gflops", "--max-disp", "16", "stand_in.onnx"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("no parameters to count: the models named hold no torch modules\n")
+    assert ("| stand_in.onnx | 16 | not counted: it runs no torch operators (a classical "
+            "method or an ONNX graph) |") in out
