@@ -44,6 +44,8 @@ MEASURED = {
     ("zoo-regression", "photo"): {"epe": 6.892, "bad_3": 70.620},
     ("zoo-raft-stereo", "rds"): {"epe": 0.841, "bad_3": 4.249},
     ("zoo-raft-stereo", "photo"): {"epe": 1.100, "bad_3": 6.712},
+    ("zoo-stereonet", "rds"): {"epe": 1.027, "bad_3": 6.361},
+    ("zoo-stereonet", "photo"): {"epe": 1.312, "bad_3": 9.497},
 }
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
 
@@ -70,7 +72,11 @@ def test_every_measured_checkpoint_is_shipped():
     assert {name for name, _ in MEASURED} == set(available_pretrained())
 
 
-@pytest.mark.parametrize(("name", "domain"), sorted(MEASURED))
+# The zoo's eight networks (issue 40: the 3D ones take 20 s a domain) would push the default
+# suite past its 15 minutes: they are slow, and CI runs them after it (.ci/run).
+@pytest.mark.parametrize(("name", "domain"), [
+    pytest.param(name, domain, marks=[pytest.mark.slow] if name.startswith("zoo-") else [])
+    for name, domain in sorted(MEASURED)])
 def test_shipped_checkpoint_keeps_its_measured_accuracy(name, domain):
     result = _score(name, domain)
     for key, value in MEASURED[name, domain].items():
