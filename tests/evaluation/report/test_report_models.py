@@ -152,7 +152,7 @@ def test_the_learning_curve_reads_its_trend_from_the_last_two_validations():
 def test_a_user_network_and_a_checkpoint_of_one_are_users_and_say_where_their_weights_are():
     network = torch.nn.Conv2d(3, 1, 3)  # 28 parameters
     user = Entry("m:make", SimpleNamespace(source="factory", checkpoint=None, model=network,
-                                           max_disp=16))
+                                           is_torch=True, max_disp=16))
     assert is_users(user.loaded)
     assert weights_text(user) == "a user's network (factory) with its own weights (28 parameters)"
     run = _loaded({"model": "m:make", "dataset": DOTS})
@@ -160,10 +160,11 @@ def test_a_user_network_and_a_checkpoint_of_one_are_users_and_say_where_their_we
     assert weights_text(Entry("runs/m", run)) == (
         "checkpoint of a user's network, trained for disparities up to 66 px")
     scripted = Entry("m.pt", SimpleNamespace(source="torchscript", checkpoint=None,
-                                             model=network))
+                                             model=network, is_torch=True))
     assert weights_text(scripted) == ("a user's network (torchscript file, with the weights "
                                       "it holds)")
-    sgbm = Entry("sgbm", SimpleNamespace(source="registry", checkpoint=None, model=object()))
+    sgbm = Entry("sgbm", SimpleNamespace(source="registry", checkpoint=None, model=object(),
+                                          is_torch=False))
     assert not is_users(sgbm.loaded) and weights_text(sgbm).startswith("no weights")
 
 
