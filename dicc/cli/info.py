@@ -131,7 +131,7 @@ def model_rows(config: InfoConfig) -> tuple[list[ParamRow], list[CapabilityRow],
         else:
             architecture, torch_module = name, True
             model = registry.build_model(name, max_disp=config.max_disp or REGISTRY_MAX_DISP)
-        # An ONNX graph or a classical method has no parameters to count.
+        # An ONNX graph has no torch parameters to count.
         parts = [("total", model), *model.named_children()] if torch_module else []
         for part, module in parts:
             count = layers.count_parameters(module)
@@ -146,7 +146,7 @@ def _gflops_row(name: str, loaded: LoadedModel,
     them (FLOPs); not counted where torch runs none of its work."""
     if not loaded.is_torch:
         return GflopsRow(name, loaded.max_disp, None, size, "not counted: it runs no torch "
-                         "operators (a classical method or an ONNX graph)")
+                         "operators (an ONNX graph)")
     try:
         return GflopsRow(name, loaded.max_disp, count(loaded, size) / 1e9, size)
     except UsageError as err:

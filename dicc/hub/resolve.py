@@ -128,7 +128,7 @@ class LoadedModel:
     @property
     def is_torch(self) -> bool:
         """Whether :attr:`model` is a torch module: parameters to count and save, operators
-        to count. An ONNX graph, a classical method or an engine that runs no torch is not."""
+        to count. An ONNX graph is not; the classical methods are (without parameters)."""
         return isinstance(self.model, nn.Module)
 
     @property

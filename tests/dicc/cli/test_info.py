@@ -106,5 +106,4 @@ def test_info_of_an_onnx_graph_counts_no_parameters_nor_gflops(stand_in_graph, t
     assert main(["info", "--markdown", "--gflops", "--max-disp", "16", "stand_in.onnx"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("no parameters to count: the models named hold no torch modules\n")
-    assert ("| stand_in.onnx | 16 | not counted: it runs no torch operators (a classical "
-            "method or an ONNX graph) |") in out
+    assert "| stand_in.onnx | 16 | not counted: it runs no torch operators (an ONNX graph) |" in out
