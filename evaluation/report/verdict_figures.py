@@ -130,7 +130,7 @@ def gflops(ctx: Context, entry: Entry) -> Figure:
     """GFLOPs (1e9 FLOPs) of one forward at :data:`flops.SIZE`, cached by the network's
     config; NOT TESTED where torch runs none of its work or it is left out."""
     if not entry.loaded.is_torch:
-        return untested("runs no torch operators to count (classical, or an ONNX graph)")
+        return untested("runs no torch operators to count (an ONNX graph)")
     if not ctx.plan.config.gflops:
         return untested("left out (--no-gflops; the quick report's default)")
     if entry.stopped:

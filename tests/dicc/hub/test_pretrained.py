@@ -10,6 +10,7 @@ import torch
 import dicc
 from dicc.evaluation.scoring import metrics
 from dicc.hub.checkpoint import available_pretrained
+from dicc.hub.shipped import SHIPPED
 from rdsgen import RDSParams, frame_seed, generate_frame
 
 pytestmark = pytest.mark.matching
@@ -75,7 +76,7 @@ def test_every_measured_checkpoint_is_shipped():
 # The zoo's eight networks (issue 40: the 3D ones take 20 s a domain) would push the default
 # suite past its 15 minutes: they are slow, and CI runs them after it (.ci/run).
 @pytest.mark.parametrize(("name", "domain"), [
-    pytest.param(name, domain, marks=[pytest.mark.slow] if name.startswith("zoo-") else [])
+    pytest.param(name, domain, marks=[pytest.mark.slow] if SHIPPED[name].budget == "zoo" else [])
     for name, domain in sorted(MEASURED)])
 def test_shipped_checkpoint_keeps_its_measured_accuracy(name, domain):
     result = _score(name, domain)
