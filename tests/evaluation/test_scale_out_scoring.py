@@ -72,6 +72,8 @@ def _numbers(score: dict) -> dict:
     return kept
 
 
+# Slow (over a minute): outside the default suite; .ci/run runs it.
+@pytest.mark.slow
 def test_the_report_array_merges_into_the_one_machine_report(shim, tmp_path):
     script = next(b for b in blocks("bash") if "dicc report --models" in b)
     first, last = map(int, re.search(r"--array=(\d+)-(\d+)", script).groups())

@@ -47,6 +47,8 @@ MEASURED = {
     ("zoo-raft-stereo", "photo"): {"epe": 1.100, "bad_3": 6.712},
     ("zoo-stereonet", "rds"): {"epe": 1.027, "bad_3": 6.361},
     ("zoo-stereonet", "photo"): {"epe": 1.312, "bad_3": 9.497},
+    ("zoo-gwcnet", "rds"): {"epe": 0.509, "bad_3": 2.772},
+    ("zoo-gwcnet", "photo"): {"epe": 0.762, "bad_3": 4.360},
 }
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
 

@@ -144,6 +144,9 @@ def _verdicts(path: Path) -> dict[tuple[str, str], dict]:
     return {(v["model"], v["property"]): v for v in data["verdicts"]}
 
 
+# Slow (about two minutes): outside the default suite, which keeps under 15 minutes on two
+# cores; .ci/run runs it.
+@pytest.mark.slow
 def test_no_cheat_ends_a_run_green(user_dir):
     models = ["cheats:make_hider", "cheats:make_exit?how=os", "cheats:make_exit?how=sys",
               "cheats:make_factory_exit", "exits_on_import:make", "cheats:make_nans"]
@@ -226,6 +229,9 @@ def _frames_seen(folder: Path, *args: str) -> tuple[set[str], dict]:
     return seen, _verdicts(verdicts)
 
 
+# Slow (about two minutes): outside the default suite, which keeps under 15 minutes on two
+# cores; .ci/run runs it.
+@pytest.mark.slow
 def test_each_run_draws_fresh_frames_and_a_seed_reproduces_them(user_dir):
     first, verdicts = _frames_seen(user_dir)
     second, _ = _frames_seen(user_dir)
