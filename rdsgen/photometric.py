@@ -7,8 +7,11 @@ about 3 grey levels at mid-grey plus 2 levels of read noise.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
+from numba import njit
 
 MAX_EXPOSURE = 0.25   # relative gain change
 MAX_GAMMA = 0.35      # log-gamma spread: gamma in [exp(-0.35), exp(0.35)] ~ [0.70, 1.42]
@@ -25,8 +28,8 @@ def camera(value: np.ndarray, hole: np.ndarray, strength: float,
     h, w = value.shape
     known = (~hole).astype(np.float32)
     gain = 1.0 + strength * MAX_EXPOSURE * rng.uniform(-1, 1)
-    gamma = float(np.exp(strength * MAX_GAMMA * rng.uniform(-1, 1)))
-    out = 255.0 * gain * np.power(np.clip(value, 0, 255) / 255.0, gamma, dtype=np.float32)
+    gamma = math.exp(strength * MAX_GAMMA * rng.uniform(-1, 1))
+    out = 255.0 * gain * _gamma_curve(value, np.float32(gamma))
     # Vignetting about a centre near the middle: 1 - k r^2, r = 1 at the farthest corner.
     cy, cx = h * rng.uniform(0.4, 0.6), w * rng.uniform(0.4, 0.6)
     y = (np.arange(h, dtype=np.float32)[:, None] + 0.5 - cy) / max(cy, h - cy)
@@ -41,3 +44,19 @@ def camera(value: np.ndarray, hole: np.ndarray, strength: float,
     variance = strength * SHOT_GAIN * np.maximum(out, 0) + read * read
     out = out + np.sqrt(variance) * rng.standard_normal((h, w), dtype=np.float32)
     return out.astype(np.float32)
+
+
+@njit(cache=True, nogil=True)
+def _gamma_curve(value: np.ndarray, gamma: np.float32) -> np.ndarray:
+    """(clip(value, 0, 255) / 255) ** gamma per pixel: (H, W) float32 -> (H, W) float32.
+
+    libm's powf, pixel by pixel, because numpy's float32 power takes another path on AVX-512
+    CPUs (SVML) than on AVX2 ones (libm), and their last bits differ: rounded to grey levels,
+    a few pixels of a frame changed with the machine that made it (so did numpy's exp, hence
+    math.exp above). The same seed now gives the same frames on every x86 machine."""
+    out = np.empty_like(value)
+    for i in range(value.shape[0]):
+        for j in range(value.shape[1]):
+            level = min(max(value[i, j], np.float32(0)), np.float32(255))
+            out[i, j] = math.pow(level / np.float32(255), gamma)
+    return out

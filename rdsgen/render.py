@@ -21,6 +21,7 @@ subsamples of a pixel are compiled for the S at hand and unroll.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -167,7 +168,7 @@ def _invert(scene: Scene, layer: Layer, sign: int) -> tuple[int, int, np.ndarray
     if i1 <= i0:
         return None
     # A power of two keeps the row offsets exact, so fronto-parallel layers invert exactly.
-    big = float(2 ** int(np.ceil(np.log2(hi - lo + 4))))
+    big = float(2 ** math.ceil(math.log2(hi - lo + 4)))
     return i0, i1, interp_rows(p, xs, i0, i1 - i0 + 1, big)
 
 
