@@ -6,8 +6,9 @@ then the seed spread of every network trained with more than one seed.
     python benchmarks/zoo/training_table.py runs/zoo-dispnetc-seed2
 
 Per network: learnable parameters, steps, minutes of training steps and seconds a step (this
-project's 2-core CPU, the sidecar's ``device``), and the validation of the run (data/mix.h5's
-test split, the budget's 40 frames) at its last step and its best, from ``val_curve``.
+project's 2-core CPU, whose torch kernels the sidecar's ``device`` names), and the validation
+of the run (data/mix.h5's test split, the budget's 40 frames) at its last step and its best,
+from ``val_curve``.
 
 A seed's record is its run's ``last.json`` (no weights: the verdict uses seed 0, the shipped
 one), copied when its steps are done:
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -28,8 +30,9 @@ from dicc.models.layers import count_parameters
 from dicc.models.registry import build_model
 
 SEEDS = Path(__file__).resolve().parent / "seeds"
-HEADER = ("| network | parameters | steps | minutes | s/step | val EPE, last (px) | "
-          "val bad-3, last (%) | val EPE, best (step) |\n|---|---:|---:|---:|---:|---:|---:|---:|")
+HEADER = ("| network | parameters | steps | minutes | s/step | CPU kernels | val EPE, last (px) | "
+          "val bad-3, last (%) | val EPE, best (step) |\n"
+          "|---|---:|---:|---:|---:|---|---:|---:|---:|")
 SPREAD_HEADER = ("| architecture | seeds | val EPE, last (px) | spread (px) | val bad-3, last (%) "
                  "| spread (pp) |\n|---|---|---|---:|---|---:|")
 
@@ -37,6 +40,13 @@ SPREAD_HEADER = ("| architecture | seeds | val EPE, last (px) | spread (px) | va
 def _last(sidecar: dict[str, Any]) -> dict[str, Any]:
     curve = sidecar.get("val_curve") or []
     return curve[-1] if curve else {}
+
+
+def _kernels(sidecar: dict[str, Any]) -> str:
+    """The torch CPU kernels of the machine that made the sidecar (AVX2, AVX512: its device
+    line): minutes compare only between rows of one kind, the project's CPUs change."""
+    found = re.search(r"torch kernels (\w+)", sidecar.get("device") or "")
+    return found.group(1) if found else "–"
 
 
 def _row(name: str, sidecar: dict[str, Any]) -> str:
@@ -50,7 +60,7 @@ def _row(name: str, sidecar: dict[str, Any]) -> str:
     bad3 = f"{last['bad_3']:.1f}" if last else "–"
     parameters = count_parameters(build_model(sidecar["model"], **sidecar["options"]))
     return (f"| {name} | {parameters:,} | {sidecar['step']} | {minutes:.1f} | {seconds:.2f} | "
-            f"{epe} | {bad3} | {best_text} |")
+            f"{_kernels(sidecar)} | {epe} | {bad3} | {best_text} |")
 
 
 def spread(runs: dict[str, dict[str, Any]]) -> list[str]:

@@ -43,6 +43,18 @@ def test_a_second_seed_gets_its_row_and_the_spread(tmp_path, capsys):
     assert not any(row.startswith("| gwcnet |") for row in rows)
 
 
+def test_each_row_names_the_torch_kernels_its_minutes_were_measured_with(tmp_path, capsys):
+    record = _seed_record(tmp_path, 1, 7.0, 40.0)
+    sidecar = json.loads(record.read_text())
+    sidecar["device"] = "AMD EPYC CPU, 2 threads, avx2 avx512f (torch kernels AVX512), torch 2.13"
+    record.write_text(json.dumps(sidecar))
+    assert table.main([str(record)]) == 0
+    rows = {row.split(" | ")[0]: row.split(" | ") for row in capsys.readouterr().out.splitlines()}
+    assert rows[f"| {record}"][5] == "AVX512"
+    shipped = read_sidecar(pretrained_path("zoo-dispnetc"))["device"]
+    assert rows["| zoo-dispnetc"][5] in shipped and rows["| zoo-dispnetc"][5] != "–"
+
+
 def test_an_unfinished_run_has_a_row_and_no_spread(tmp_path, capsys):
     assert table.main([str(_seed_record(tmp_path, 1, 7.0, 40.0, step=1200))]) == 0
     out = capsys.readouterr().out
