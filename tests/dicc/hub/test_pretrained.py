@@ -49,6 +49,8 @@ MEASURED = {
     ("zoo-stereonet", "photo"): {"epe": 1.312, "bad_3": 9.497},
     ("zoo-gwcnet", "rds"): {"epe": 0.509, "bad_3": 2.772},
     ("zoo-gwcnet", "photo"): {"epe": 0.762, "bad_3": 4.360},
+    ("zoo-dicc", "rds"): {"epe": 1.054, "bad_3": 5.786},
+    ("zoo-dicc", "photo"): {"epe": 1.625, "bad_3": 12.038},
 }
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
 
