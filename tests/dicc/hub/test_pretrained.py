@@ -51,6 +51,8 @@ MEASURED = {
     ("zoo-gwcnet", "photo"): {"epe": 0.762, "bad_3": 4.360},
     ("zoo-dicc", "rds"): {"epe": 1.054, "bad_3": 5.786},
     ("zoo-dicc", "photo"): {"epe": 1.625, "bad_3": 12.038},
+    ("zoo-psmnet", "rds"): {"epe": 0.629, "bad_3": 3.196},
+    ("zoo-psmnet", "photo"): {"epe": 0.792, "bad_3": 4.847},
 }
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
 

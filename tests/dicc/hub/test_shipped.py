@@ -66,10 +66,11 @@ def test_a_shipped_name_that_loads_another_network_is_refused(tmp_path, monkeypa
 def test_a_name_trained_at_a_shared_budget_says_it_in_its_tag_and_recipe(monkeypatch):
     from dicc.evaluation.report.models import default_specs
 
-    zoo = ShippedModel("zoo-new", "psmnet", "mix", "data/mix.h5", budget="zoo")
+    # An architecture the zoo does not ship (its tag would name the shipped one otherwise).
+    zoo = ShippedModel("zoo-new", "dicc-unet", "mix", "data/mix.h5", budget="zoo")
     monkeypatch.setitem(SHIPPED, zoo.name, zoo)
-    assert zoo.tag == "psmnet.zoo_mix" and shipped_model("psmnet.zoo_mix") is zoo
-    assert zoo.recipe == ("dicc train --config benchmarks/zoo/budget.toml --model psmnet "
+    assert zoo.tag == "dicc-unet.zoo_mix" and shipped_model("dicc-unet.zoo_mix") is zoo
+    assert zoo.recipe == ("dicc train --config benchmarks/zoo/budget.toml --model dicc-unet "
                           "--data data/mix.h5 --out runs/zoo-new")
     assert (Path(__file__).parents[3] / BUDGETS["zoo"]).is_file()
     specs = default_specs()  # the zoo is many networks: named, not by default
