@@ -51,9 +51,10 @@ def _gamma_curve(value: np.ndarray, gamma: np.float32) -> np.ndarray:
     """(clip(value, 0, 255) / 255) ** gamma per pixel: (H, W) float32 -> (H, W) float32.
 
     libm's powf, pixel by pixel, because numpy's float32 power takes another path on AVX-512
-    CPUs (SVML) than on AVX2 ones (libm), and their last bits differ: rounded to grey levels,
-    a few pixels of a frame changed with the machine that made it (so did numpy's exp, hence
-    math.exp above). The same seed now gives the same frames on every x86 machine."""
+    CPUs (SVML) than on AVX2 ones (libm's powf), and their last bits differ: rounded to grey
+    levels, a few pixels of a frame changed with the machine that made it (so did numpy's exp,
+    hence math.exp above). The same seed now gives the same frames on AVX2 and AVX-512
+    machines (OpenCV's blur still differs without AVX2: README)."""
     out = np.empty_like(value)
     for i in range(value.shape[0]):
         for j in range(value.shape[1]):
