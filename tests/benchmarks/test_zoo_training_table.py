@@ -17,6 +17,13 @@ table = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(table)
 
 
+@pytest.fixture(autouse=True)
+def no_seed_records(tmp_path, monkeypatch):
+    """benchmarks/zoo/seeds/ emptied: the tests give their own records (the shipped ones would
+    count first, a seed named twice counts once)."""
+    monkeypatch.setattr(table, "SEEDS", tmp_path / "seeds")
+
+
 def _seed_record(tmp_path: Path, seed: int, epe: float, bad3: float, step: int = 3000) -> Path:
     sidecar = read_sidecar(pretrained_path("zoo-dispnetc"))
     sidecar["config"] = {**sidecar["config"], "seed": seed}
@@ -59,6 +66,14 @@ def test_an_unfinished_run_has_a_row_and_no_spread(tmp_path, capsys):
     assert table.main([str(_seed_record(tmp_path, 1, 7.0, 40.0, step=1200))]) == 0
     out = capsys.readouterr().out
     assert "| 1200 |" in out and "| dispnetc |" not in out
+
+
+def test_a_record_in_the_seeds_folder_gets_its_row_by_its_name(tmp_path, capsys):
+    table.SEEDS.mkdir()
+    _seed_record(tmp_path, 2, 7.5, 41.0).rename(table.SEEDS / "zoo-dispnetc-seed2.json")
+    assert table.main([]) == 0
+    out = capsys.readouterr().out
+    assert "| zoo-dispnetc-seed2 | 2,656,518 | 3000 |" in out and "| dispnetc | 0, 2 |" in out
 
 
 def test_a_path_that_is_no_run_is_a_usage_error(tmp_path, capsys):
