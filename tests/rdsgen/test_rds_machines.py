@@ -1,6 +1,7 @@
-"""A seed gives the same frames on every x86 machine: nothing in a frame depends on which SIMD
-paths numpy picks for the CPU at hand (AVX-512 machines once got other frames than AVX2 ones:
-numpy's float32 power and float64 exp round differently there)."""
+"""A seed gives the same frames on AVX2 and AVX-512 machines: nothing in a frame depends on
+which SIMD paths numpy picks for the CPU at hand (AVX-512 machines once got other frames than
+AVX2 ones: numpy's float32 power and float64 exp round differently there). OpenCV's blur still
+differs on CPUs without AVX2 (README), which no test here can switch on."""
 
 from __future__ import annotations
 
