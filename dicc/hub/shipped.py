@@ -63,7 +63,7 @@ SHIPPED: dict[str, ShippedModel] = {model.name: model for model in (
     # The zoo (docs/results.md, "The zoo verdict"): the field's designs at one budget.
     *(ShippedModel(f"zoo-{architecture}", architecture, "mix", "data/mix.h5", budget="zoo")
       for architecture in ("dispnetc", "regression", "raft-stereo", "stereonet", "gwcnet",
-                           "psmnet")),
+                           "psmnet", "baseline3d")),
     # budget.toml's --model dicc builds the lite Matching Net, the registry's dicc-lite.
     ShippedModel("zoo-dicc", "dicc-lite", "mix", "data/mix.h5", budget="zoo"),
 )}

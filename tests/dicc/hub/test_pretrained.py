@@ -53,6 +53,8 @@ MEASURED = {
     ("zoo-dicc", "photo"): {"epe": 1.625, "bad_3": 12.038},
     ("zoo-psmnet", "rds"): {"epe": 0.629, "bad_3": 3.196},
     ("zoo-psmnet", "photo"): {"epe": 0.792, "bad_3": 4.847},
+    ("zoo-baseline3d", "rds"): {"epe": 1.356, "bad_3": 9.794},
+    ("zoo-baseline3d", "photo"): {"epe": 2.336, "bad_3": 23.198},
 }
 MARGIN = {"epe": 0.05, "bad_3": 0.5}
 
