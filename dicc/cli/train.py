@@ -79,7 +79,8 @@ def register(subparsers: argparse._SubParsersAction, name: str) -> None:
     add("--stop-after", type=int, metavar="STEPS",
         help="stop with a resumable checkpoint after this many steps of this invocation")
     add("--time-limit", type=float, metavar="MIN",
-        help="stop with a resumable checkpoint after this many minutes")
+        help="stop with a resumable checkpoint after this many minutes of this invocation's "
+             "wall clock (validations and checkpoints count)")
     parser.set_defaults(func=run)
 
 

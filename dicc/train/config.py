@@ -106,7 +106,8 @@ class TrainConfig:
     profile: bool = False
 
     # This invocation only (not carried over by --resume): stop with a resumable checkpoint
-    # after stop_after steps or time_limit minutes (0: no limit), to split a long run.
+    # after stop_after steps or time_limit minutes of wall clock, validations included (0: no
+    # limit), to split a long run.
     stop_after: int = 0
     time_limit: float = 0.0
 
